@@ -1,0 +1,26 @@
+"""The TaskAnchor adapter (SPEC.md section 2): CA-TTT blocks, memory, coordinate head, prompt."""
+
+from taskanchor.adapter.config import PRESETS, AdapterConfig, VisualLayout, preset
+from taskanchor.adapter.memory import HistoryBatch, MemoryBank, RunningSums, SumsBatch
+from taskanchor.adapter.model import AdapterOutput, Memory, TaskAnchorAdapter
+from taskanchor.adapter.params import parameter_table
+from taskanchor.adapter.prompt import Prompt, build_prompt, format_coordinate, parse_prompt
+
+__all__ = [
+    "PRESETS",
+    "AdapterConfig",
+    "AdapterOutput",
+    "HistoryBatch",
+    "Memory",
+    "MemoryBank",
+    "Prompt",
+    "RunningSums",
+    "SumsBatch",
+    "TaskAnchorAdapter",
+    "VisualLayout",
+    "build_prompt",
+    "format_coordinate",
+    "parameter_table",
+    "parse_prompt",
+    "preset",
+]

@@ -1,0 +1,172 @@
+"""The TaskAnchor adapter: between a VLA's visual encoder and its fusion module.
+
+    Z0 = [q_p ; P_in(X_t) + e_view]           query stream: coordinate query + current tokens
+    M  = P_in(H_t)                             memory: compressed main-camera frames < t
+    Z_L = CATTTBlock_L( ... CATTTBlock_1(Z0, M))
+    dX = P_out(LN(Z_L[1:]))        X~_t = X_t + dX         history-conditioned residual
+    p_t = sigmoid(W_p LN(Z_L[0]) + b_p)                    task-state coordinate in (0, 1)
+
+Two ways to feed the memory, both kept: `forward` recomputes everything from the padded memory
+banks (the paper's way, differentiable, used in training and as the reference), and
+`forward_from_sums` reads per-session running sums (the serving path, constant cost in the
+episode length). `step` runs one replanning step and returns the memories with Phi(X_t) appended
+after the forward pass, so the current frame is never in its own history.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from taskanchor.adapter.block import CATTTBlock
+from taskanchor.adapter.config import AdapterConfig
+from taskanchor.adapter.memory import (
+    HistoryBatch,
+    MemoryBank,
+    RunningSums,
+    SumsBatch,
+    compress_grid,
+)
+
+Memory = MemoryBank | RunningSums
+
+
+@dataclass(frozen=True)
+class AdapterOutput:
+    """X_tilde, dX: (B, T, d_b)   p: (B,) task-state coordinate in (0, 1)"""
+
+    X_tilde: torch.Tensor
+    dX: torch.Tensor
+    p: torch.Tensor
+
+
+class TaskAnchorAdapter(nn.Module):
+    def __init__(self, config: AdapterConfig) -> None:
+        super().__init__()
+        self.config = config
+        w = config.width
+        self.P_in = nn.Linear(config.d_b, w)  # shared by current and history tokens
+        self.q_p = nn.Parameter(torch.randn(w) * 0.02)  # the coordinate query
+        self.view_embedding = nn.Parameter(torch.randn(config.max_views, w) * 0.02)
+        self.eta = nn.Parameter(torch.tensor(float(config.eta_init)))  # inner step size, shared
+        self.blocks = nn.ModuleList(CATTTBlock(config) for _ in range(config.depth))
+        self.norm_out = nn.LayerNorm(w, eps=config.ln_eps)
+        self.P_out = nn.Linear(w, config.d_b)
+        self.norm_p = nn.LayerNorm(w, eps=config.ln_eps)
+        self.W_p = nn.Linear(w, 1)  # weight W_p and bias b_p of the coordinate head
+        self.register_buffer("view_ids", torch.tensor(config.layout.view_ids()), persistent=False)
+        self.register_buffer("residual_mask", self._residual_mask(config), persistent=False)
+        self._init_weights()
+
+    @staticmethod
+    def _residual_mask(config: AdapterConfig) -> torch.Tensor:
+        views = config.residual_views
+        ids = torch.tensor(config.layout.view_ids())
+        if views is None:
+            return torch.ones(len(ids), 1)
+        return torch.isin(ids, torch.tensor(views)).float()[:, None]  # (T, 1)
+
+    def _init_weights(self) -> None:
+        for module in self.modules():
+            if isinstance(module, nn.Linear):
+                nn.init.normal_(module.weight, std=0.02)
+                if module.bias is not None:
+                    nn.init.zeros_(module.bias)
+        # dX starts at zero, so inserting the adapter leaves a pretrained VLA's input unchanged.
+        nn.init.zeros_(self.P_out.weight)
+        nn.init.zeros_(self.P_out.bias)
+
+    # ---- memory -----------------------------------------------------------------------------
+
+    def compress(self, X: torch.Tensor) -> torch.Tensor:
+        """Phi(X_t): the main view's spatial grid, downsampled.  (B, T, d_b) -> (B, S, d_b)"""
+        layout = self.config.layout
+        grid_tokens = X[:, layout.main_grid_slice()]
+        return compress_grid(grid_tokens, layout.grid, self.config.history_grid)
+
+    def frame_sums(self, frames: torch.Tensor, frame_index: torch.Tensor) -> SumsBatch:
+        """Each block's gradient terms of one new frame per session.
+
+        frames: (B, S, d_b) = Phi(X_i)   frame_index: (B,) its absolute index i
+        -> SumsBatch with s1, s2 (B, depth, H, d, d) and count S
+        """
+        M = self.P_in(frames)  # (B, S, w)
+        b, s, _ = M.shape
+        position = frame_index[:, None].expand(b, s)
+        mask = torch.ones((b, s), dtype=torch.bool, device=M.device)
+        sums = [block.memory_sums(M, position, mask) for block in self.blocks]
+        s1 = torch.stack([s1 for s1, _ in sums], dim=1)
+        s2 = torch.stack([s2 for _, s2 in sums], dim=1)
+        return SumsBatch(s1, s2, torch.full((b,), s, device=M.device))
+
+    def empty_memory(self, serving: bool = True) -> Memory:
+        if not serving:
+            return MemoryBank()
+        p = self.P_in.weight
+        return RunningSums.empty(self.config, dtype=p.dtype, device=p.device)
+
+    # ---- forward ----------------------------------------------------------------------------
+
+    def _query_stream(self, X: torch.Tensor) -> torch.Tensor:
+        """Z0 = [q_p ; P_in(X_t) + e_view].   X: (B, T, d_b) -> (B, 1 + T, w)"""
+        if X.shape[1] != self.config.layout.num_tokens:
+            raise ValueError(
+                f"expected {self.config.layout.num_tokens} visual tokens, got {X.shape[1]}"
+            )
+        tokens = self.P_in(X) + self.view_embedding[self.view_ids]
+        q = self.q_p.expand(X.shape[0], 1, -1)
+        return torch.cat((q, tokens), dim=1)
+
+    def _heads(self, X: torch.Tensor, Z: torch.Tensor) -> AdapterOutput:
+        dX = self.P_out(self.norm_out(Z[:, 1:])) * self.residual_mask.to(Z.dtype)
+        p = torch.sigmoid(self.W_p(self.norm_p(Z[:, 0]))).squeeze(-1)
+        return AdapterOutput(X_tilde=X + dX, dX=dX, p=p)
+
+    def forward(self, X: torch.Tensor, history: HistoryBatch) -> AdapterOutput:
+        """Reference path: recompute the fast weights from the whole memory bank.
+
+        X: (B, T, d_b) current tokens   history: banks of frames < t  ->  AdapterOutput
+        """
+        tokens = history.tokens  # (B, F, S, d_b)
+        b, f, s, d_b = tokens.shape
+        M = self.P_in(tokens.reshape(b, f * s, d_b))  # (B, N, w), N = F * S
+        position = history.frame_index[:, :, None].expand(b, f, s).reshape(b, f * s)
+        mask = history.mask[:, :, None].expand(b, f, s).reshape(b, f * s)
+        count = mask.sum(-1)  # (B,)
+        Z = self._query_stream(X)
+        for block in self.blocks:
+            S1, S2 = block.memory_sums(M, position, mask)
+            Z = block(Z, S1, S2, count, self.eta)
+        return self._heads(X, Z)
+
+    def forward_from_sums(self, X: torch.Tensor, sums: SumsBatch) -> AdapterOutput:
+        """Serving path: read the fast weights from running sums.   X: (B, T, d_b)"""
+        Z = self._query_stream(X)
+        for layer, block in enumerate(self.blocks):
+            Z = block(Z, sums.s1[:, layer], sums.s2[:, layer], sums.count, self.eta)
+        return self._heads(X, Z)
+
+    def step(
+        self, X: torch.Tensor, memories: Sequence[Memory]
+    ) -> tuple[AdapterOutput, list[Memory]]:
+        """One replanning step for B sessions: adapt X_t with the memory of frames < t, then
+        append Phi(X_t). All memories must be of one kind (all banks or all running sums)."""
+        frames = self.compress(X)  # (B, S, d_b)
+        if all(isinstance(m, RunningSums) for m in memories):
+            out = self.forward_from_sums(X, SumsBatch.stack(memories))
+            index = torch.tensor([m.frames for m in memories], device=X.device)
+            new = self.frame_sums(frames, index)
+            updated = [
+                m.add(new.s1[i], new.s2[i], int(new.count[i])) for i, m in enumerate(memories)
+            ]
+            return out, updated
+        if all(isinstance(m, MemoryBank) for m in memories):
+            history = HistoryBatch.from_banks(
+                memories, self.config.tokens_per_frame, self.config.d_b, X
+            )
+            out = self.forward(X, history)
+            return out, [m.append(frames[i]) for i, m in enumerate(memories)]
+        raise TypeError("memories must be all MemoryBank or all RunningSums")

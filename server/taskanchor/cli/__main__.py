@@ -1,0 +1,5 @@
+import sys
+
+from taskanchor.cli import main
+
+sys.exit(main())
