@@ -1,0 +1,1 @@
+"""Generated gRPC stubs of proto/taskanchor/v1/policy.proto; regenerate with `make proto`."""

@@ -1,0 +1,76 @@
+"""The flow-matching action-chunk head (the native action loss of pi0.5 and X-VLA).
+
+Training: with noise e ~ N(0, I) and tau ~ U(0, 1), x_tau = (1 - tau) e + tau a and the head
+regresses the velocity a - e. Sampling: integrate dx/dtau = v(x, tau) from x_0 = e with
+`flow_steps` Euler steps.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from taskanchor.backbone.config import BackboneConfig
+from taskanchor.backbone.transformer import DecoderLayer
+
+
+def time_embedding(tau: torch.Tensor, width: int) -> torch.Tensor:
+    """Sinusoidal embedding of the flow time.   tau: (B,) in [0, 1]  ->  (B, width)"""
+    half = width // 2
+    freq = torch.exp(
+        -math.log(1000.0) * torch.arange(half, device=tau.device, dtype=tau.dtype) / half
+    )
+    angle = tau[:, None] * 1000.0 * freq
+    return torch.cat((angle.sin(), angle.cos()), dim=-1)
+
+
+class FlowMatchingHead(nn.Module):
+    def __init__(self, config: BackboneConfig) -> None:
+        super().__init__()
+        d = config.d_model
+        self.config = config
+        self.action_proj = nn.Linear(config.action_dim, d)
+        self.position = nn.Parameter(torch.randn(config.horizon, d) * 0.02)
+        self.time_mlp = nn.Sequential(nn.Linear(d, d), nn.GELU(), nn.Linear(d, d))
+        self.layers = nn.ModuleList(
+            DecoderLayer(d, config.heads, config.dropout) for _ in range(config.head_layers)
+        )
+        self.norm = nn.LayerNorm(d)
+        self.out = nn.Linear(d, config.action_dim)
+
+    def velocity(
+        self, x: torch.Tensor, tau: torch.Tensor, context: torch.Tensor, context_mask: torch.Tensor
+    ) -> torch.Tensor:
+        """x: (B, H, A) noisy chunk   tau: (B,)   context: (B, N, d)  ->  velocity (B, H, A)"""
+        t = self.time_mlp(time_embedding(tau, self.position.shape[-1]))[:, None]
+        h = self.action_proj(x) + self.position + t
+        for layer in self.layers:
+            h = layer(h, context, context_mask)
+        return self.out(self.norm(h))
+
+    def loss(
+        self,
+        actions: torch.Tensor,
+        context: torch.Tensor,
+        context_mask: torch.Tensor,
+        generator: torch.Generator | None = None,
+    ) -> torch.Tensor:
+        """Flow-matching loss of normalized action chunks (B, H, A)."""
+        noise = torch.randn(actions.shape, generator=generator, device=actions.device)
+        tau = torch.rand(actions.shape[0], generator=generator, device=actions.device)
+        x = (1 - tau[:, None, None]) * noise + tau[:, None, None] * actions
+        return F.mse_loss(self.velocity(x, tau, context, context_mask), actions - noise)
+
+    def sample(
+        self, noise: torch.Tensor, context: torch.Tensor, context_mask: torch.Tensor
+    ) -> torch.Tensor:
+        """Integrate from noise (B, H, A) to a normalized action chunk (B, H, A)."""
+        steps = self.config.flow_steps
+        x = noise
+        for k in range(steps):
+            tau = torch.full((x.shape[0],), k / steps, device=x.device, dtype=x.dtype)
+            x = x + self.velocity(x, tau, context, context_mask) / steps
+        return x

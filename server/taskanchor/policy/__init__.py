@@ -1,0 +1,35 @@
+"""Policies the server runs: a VLA backbone with an optional TaskAnchor adapter."""
+
+from taskanchor.policy.checkpoint import (
+    CheckpointError,
+    build_policy,
+    load_checkpoint,
+    load_policy,
+    save_checkpoint,
+    small_adapter_config,
+)
+from taskanchor.policy.interface import (
+    CameraSpec,
+    Policy,
+    PolicyInput,
+    PolicyMetadata,
+    PolicyOutput,
+)
+from taskanchor.policy.variants import Variant
+from taskanchor.policy.vla_policy import VLAPolicy
+
+__all__ = [
+    "CameraSpec",
+    "CheckpointError",
+    "Policy",
+    "PolicyInput",
+    "PolicyMetadata",
+    "PolicyOutput",
+    "VLAPolicy",
+    "Variant",
+    "build_policy",
+    "load_checkpoint",
+    "load_policy",
+    "save_checkpoint",
+    "small_adapter_config",
+]

@@ -1,0 +1,177 @@
+"""Policy checkpoints: `config.json` plus `model.safetensors` in one folder. Never pickle.
+
+The shipped default policy lives in `taskanchor/policies/default/`. Until a trained one is
+committed there, `load_policy("default")` builds a randomly initialised model of the same
+architecture and says so in its metadata (`trained: false`).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import torch
+from safetensors.torch import load_file, save_file
+
+from taskanchor import __version__
+from taskanchor.adapter import AdapterConfig, TaskAnchorAdapter
+from taskanchor.backbone import BackboneConfig, SmallVLA
+from taskanchor.policy.interface import CameraSpec, PolicyMetadata
+from taskanchor.policy.variants import Variant
+from taskanchor.policy.vla_policy import VLAPolicy
+
+FORMAT = "taskanchor-policy"
+FORMAT_VERSION = 1
+CONFIG_FILE, WEIGHTS_FILE = "config.json", "model.safetensors"
+DEFAULT_DIR = Path(__file__).resolve().parent.parent / "policies" / "default"
+RANDOM_DESCRIPTION = (
+    "randomly initialised TaskAnchor policy: no trained default checkpoint installed"
+)
+EXECUTION = {"prediction": 20, "execution": 10, "replanning": 10}  # SPEC.md section 6, 20/10/10
+
+
+class CheckpointError(ValueError):
+    pass
+
+
+def small_adapter_config(backbone: BackboneConfig) -> AdapterConfig:
+    """The adapter of the small policy: the paper's design at a width that trains on a CPU."""
+    return AdapterConfig(
+        d_b=backbone.d_b,
+        layout=backbone.layout,
+        width=128,
+        depth=4,
+        heads=4,
+        history_grid=4,
+        max_views=len(backbone.cameras),
+    )
+
+
+def build_policy(
+    variant: Variant,
+    backbone_config: BackboneConfig,
+    adapter_config: AdapterConfig | None,
+    *,
+    instructions: Sequence[str] = (),
+    trained: bool,
+    description: str,
+    model_name: str = "taskanchor-small",
+    memory_path: str = "serving",
+) -> VLAPolicy:
+    adapter = TaskAnchorAdapter(adapter_config) if variant.uses_adapter and adapter_config else None
+    size = backbone_config.image_size
+    metadata = PolicyMetadata(
+        model_name=model_name,
+        model_version=__version__,
+        variant=variant.value,
+        trained=trained,
+        description=description,
+        action_dim=backbone_config.action_dim,
+        state_dim=backbone_config.state_dim,
+        prediction_horizon=backbone_config.horizon,
+        execution_horizon=EXECUTION["execution"],
+        replanning_horizon=EXECUTION["replanning"],
+        cameras=tuple(CameraSpec(name, size, size) for name in backbone_config.cameras),
+        instructions=tuple(instructions),
+    )
+    return VLAPolicy(SmallVLA(backbone_config), adapter, variant, metadata, memory_path=memory_path)
+
+
+def save_checkpoint(
+    policy: VLAPolicy, directory: Path, training: dict[str, Any] | None = None
+) -> None:
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    meta = policy.metadata
+    config = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "model_name": meta.model_name,
+        "model_version": meta.model_version,
+        "variant": policy.variant.value,
+        "trained": meta.trained,
+        "description": meta.description,
+        "instructions": list(meta.instructions),
+        "backbone": policy.backbone.config.to_dict(),
+        "adapter": None if policy.adapter is None else policy.adapter.config.to_dict(),
+        "execution": EXECUTION,
+        "training": training or {},
+    }
+    (directory / CONFIG_FILE).write_text(json.dumps(config, indent=2) + "\n")
+    state = {k: v.detach().cpu().contiguous() for k, v in policy.state_dict().items()}
+    save_file(state, str(directory / WEIGHTS_FILE), metadata={"format": FORMAT})
+
+
+def load_checkpoint(
+    directory: Path, memory_path: str = "serving", device: str = "cpu"
+) -> VLAPolicy:
+    directory = Path(directory)
+    config = read_config(directory)
+    variant = Variant(config["variant"])
+    backbone = BackboneConfig.from_dict(config["backbone"])
+    adapter = None if config["adapter"] is None else AdapterConfig.from_dict(config["adapter"])
+    policy = build_policy(
+        variant,
+        backbone,
+        adapter,
+        instructions=config["instructions"],
+        trained=config["trained"],
+        description=config["description"],
+        model_name=config["model_name"],
+        memory_path=memory_path,
+    )
+    weights = load_file(str(directory / WEIGHTS_FILE))
+    expected = policy.state_dict()
+    missing, unexpected = expected.keys() - weights.keys(), weights.keys() - expected.keys()
+    if missing or unexpected:
+        raise CheckpointError(
+            f"{directory}: missing {sorted(missing)[:5]}, unexpected {sorted(unexpected)[:5]}"
+        )
+    for key, tensor in weights.items():
+        if tensor.shape != expected[key].shape:
+            shapes = f"{tuple(tensor.shape)}, expected {tuple(expected[key].shape)}"
+            raise CheckpointError(f"{directory}: {key} has shape {shapes}")
+    policy.load_state_dict(weights)
+    return policy.to(device).eval()
+
+
+def read_config(directory: Path) -> dict[str, Any]:
+    path = Path(directory) / CONFIG_FILE
+    if not path.is_file():
+        raise CheckpointError(f"no {CONFIG_FILE} in {directory}: not a TaskAnchor checkpoint")
+    config = json.loads(path.read_text())
+    if config.get("format") != FORMAT or config.get("format_version") != FORMAT_VERSION:
+        raise CheckpointError(f"{path}: not a {FORMAT} v{FORMAT_VERSION} config")
+    if not (Path(directory) / WEIGHTS_FILE).is_file():
+        raise CheckpointError(f"no {WEIGHTS_FILE} in {directory}")
+    return config
+
+
+def random_default_policy(
+    memory_path: str = "serving", device: str = "cpu", seed: int = 0
+) -> VLAPolicy:
+    """The default architecture with random weights, for a server started before training."""
+    torch.manual_seed(seed)
+    backbone = BackboneConfig()
+    policy = build_policy(
+        Variant.TASKANCHOR,
+        backbone,
+        small_adapter_config(backbone),
+        trained=False,
+        description=RANDOM_DESCRIPTION,
+        memory_path=memory_path,
+    )
+    return policy.to(device).eval()
+
+
+def load_policy(
+    checkpoint: str | Path = "default", memory_path: str = "serving", device: str = "cpu"
+) -> VLAPolicy:
+    """`"default"`: the shipped policy (random weights if none is installed); else a folder."""
+    if str(checkpoint) == "default":
+        if (DEFAULT_DIR / CONFIG_FILE).is_file():
+            return load_checkpoint(DEFAULT_DIR, memory_path=memory_path, device=device)
+        return random_default_policy(memory_path=memory_path, device=device)
+    return load_checkpoint(Path(checkpoint), memory_path=memory_path, device=device)

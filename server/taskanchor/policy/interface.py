@@ -1,0 +1,80 @@
+"""What the service sees of a policy: its metadata, one batched `act`, and opaque memories."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+PROTOCOL_VERSION = "1"
+
+
+@dataclass(frozen=True)
+class CameraSpec:
+    name: str
+    height: int
+    width: int
+
+
+@dataclass(frozen=True)
+class PolicyMetadata:
+    model_name: str
+    model_version: str
+    variant: str
+    trained: bool  # False: randomly initialised weights (said so to every client)
+    description: str
+    action_dim: int
+    state_dim: int
+    prediction_horizon: int
+    execution_horizon: int
+    replanning_horizon: int
+    cameras: tuple[CameraSpec, ...]
+    instructions: tuple[str, ...]
+    protocol_version: str = PROTOCOL_VERSION
+
+    def to_dict(self) -> dict[str, Any]:
+        data = dataclasses.asdict(self)
+        data["cameras"] = [dataclasses.asdict(c) for c in self.cameras]
+        data["instructions"] = list(self.instructions)
+        return data
+
+
+@dataclass(frozen=True)
+class PolicyInput:
+    """One session's replanning call, already validated against the metadata."""
+
+    images: Mapping[str, np.ndarray]  # camera -> uint8 (H, W, 3)
+    state: np.ndarray  # float32 (state_dim,)
+    instruction: str
+    memory: Any  # what `new_memory` / an earlier output returned; never an image
+    noise_seed: int  # seeds the action head's sampling noise for this call
+
+
+@dataclass(frozen=True)
+class PolicyOutput:
+    actions: np.ndarray  # float32 (prediction_horizon, action_dim)
+    coordinate: float | None  # predicted task-state coordinate; None without an adapter
+    memory: Any  # the memory with this call's frame appended
+    memory_frames: int
+    timing_ms: dict[str, float] = field(default_factory=dict)  # encode, adapter, action_head
+
+
+class Policy(Protocol):
+    metadata: PolicyMetadata
+
+    def new_memory(self) -> Any:
+        """The memory of a new episode (empty)."""
+        ...
+
+    def memory_nbytes(self, memory: Any) -> int: ...
+
+    def act_batch(self, inputs: Sequence[PolicyInput]) -> list[PolicyOutput]:
+        """One forward for several sessions; outputs in input order."""
+        ...
+
+    def warmup(self) -> None:
+        """Run a forward on dummy inputs so the first real call is not the slow one."""
+        ...

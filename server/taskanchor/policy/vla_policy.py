@@ -1,0 +1,164 @@
+"""A VLA backbone with an optional TaskAnchor adapter, behind the service's `Policy` interface.
+
+One call = one replanning step for a batch of sessions:
+    X_t = encode(images)                                   the frozen visual encoder
+    (X~_t, p_t), memory' = adapter.step(X_t, memory)       history of frames < t, then append
+    prompt = <coords>rho(p_t)</coords><task>l</task>       (per variant)
+    A[t:t+H] = action_head(fusion(X~_t or X_t, prompt, state), noise)
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from taskanchor.adapter import Memory, MemoryBank, RunningSums, TaskAnchorAdapter, build_prompt
+from taskanchor.backbone import SmallVLA
+from taskanchor.policy.interface import PolicyInput, PolicyMetadata, PolicyOutput
+from taskanchor.policy.normalization import Normalizer
+from taskanchor.policy.variants import Variant
+
+MEMORY_PATHS = ("serving", "reference")
+
+
+@dataclass(frozen=True)
+class AdapterStep:
+    X: torch.Tensor  # (B, T, d_b) what the fusion module sees
+    coordinates: list[float] | None
+    memories: list[Any]
+
+
+class VLAPolicy(nn.Module):
+    def __init__(
+        self,
+        backbone: SmallVLA,
+        adapter: TaskAnchorAdapter | None,
+        variant: Variant,
+        metadata: PolicyMetadata,
+        memory_path: str = "serving",
+    ) -> None:
+        super().__init__()
+        if variant.uses_adapter != (adapter is not None):
+            raise ValueError(
+                f"variant {variant.value!r} {'needs' if variant.uses_adapter else 'has no'} adapter"
+            )
+        if memory_path not in MEMORY_PATHS:
+            raise ValueError(f"memory_path must be one of {MEMORY_PATHS}")
+        self.backbone = backbone
+        self.adapter = adapter
+        self.normalizer = Normalizer(backbone.config.state_dim, backbone.config.action_dim)
+        self.variant = variant
+        self.metadata = metadata
+        self.memory_path = memory_path
+
+    @property
+    def device(self) -> torch.device:
+        return self.normalizer.state_mean.device
+
+    # ---- the Policy interface -------------------------------------------------------------
+
+    def new_memory(self) -> Memory | None:
+        if self.adapter is None:
+            return None
+        return self.adapter.empty_memory(serving=self.memory_path == "serving")
+
+    def memory_nbytes(self, memory: Memory | None) -> int:
+        if isinstance(memory, RunningSums):
+            return memory.nbytes
+        if isinstance(memory, MemoryBank):
+            return sum(f.element_size() * f.numel() for f in memory.frames)
+        return 0
+
+    @torch.inference_mode()
+    def act_batch(self, inputs: Sequence[PolicyInput]) -> list[PolicyOutput]:
+        clock = _Clock(self.device)
+        images = self._images(inputs)  # (B, V, H, W, 3)
+        state = self.normalizer.state(self._tensor([i.state for i in inputs]))
+        X = self.backbone.encode_images(images)
+        encode_ms = clock.lap()
+        step = self.adapter_step(X, [i.memory for i in inputs])
+        adapter_ms = clock.lap()
+        prompts = self.prompts([i.instruction for i in inputs], step.coordinates)
+        noise = self._noise([i.noise_seed for i in inputs])
+        actions = self.normalizer.unnormalize_action(
+            self.backbone.sample_actions(step.X, prompts, state, noise)
+        )
+        head_ms = clock.lap()
+        actions_np = actions.float().cpu().numpy()
+        timing = {"encode": encode_ms, "adapter": adapter_ms, "action_head": head_ms}
+        return [
+            PolicyOutput(
+                actions=actions_np[i],
+                coordinate=None if step.coordinates is None else step.coordinates[i],
+                memory=step.memories[i],
+                memory_frames=0 if step.memories[i] is None else step.memories[i].num_frames,
+                timing_ms=dict(timing),
+            )
+            for i in range(len(inputs))
+        ]
+
+    def warmup(self) -> None:
+        cams = self.metadata.cameras
+        dummy = PolicyInput(
+            images={c.name: np.zeros((c.height, c.width, 3), np.uint8) for c in cams},
+            state=np.zeros(self.metadata.state_dim, np.float32),
+            instruction="warm up",
+            memory=self.new_memory(),
+            noise_seed=0,
+        )
+        self.act_batch([dummy])
+
+    # ---- the pieces, also used by training and the intervention study ----------------------
+
+    def adapter_step(self, X: torch.Tensor, memories: Sequence[Any]) -> AdapterStep:
+        if self.adapter is None:
+            return AdapterStep(X=X, coordinates=None, memories=list(memories))
+        out, updated = self.adapter.step(X, memories)
+        X_fused = out.X_tilde if self.variant.uses_residual else X
+        coordinates = out.p.float().cpu().tolist() if self.variant.uses_coordinate else None
+        return AdapterStep(X=X_fused, coordinates=coordinates, memories=updated)
+
+    @staticmethod
+    def prompts(instructions: Sequence[str], coordinates: Sequence[float] | None) -> list[str]:
+        if coordinates is None:
+            return [build_prompt(text, None) for text in instructions]
+        return [build_prompt(text, p) for text, p in zip(instructions, coordinates, strict=True)]
+
+    def _images(self, inputs: Sequence[PolicyInput]) -> torch.Tensor:
+        cameras = self.backbone.config.cameras
+        stacked = np.stack([np.stack([i.images[c] for c in cameras]) for i in inputs])
+        return torch.from_numpy(stacked).to(self.device)
+
+    def _tensor(self, arrays: Sequence[np.ndarray]) -> torch.Tensor:
+        return torch.from_numpy(np.stack(arrays).astype(np.float32)).to(self.device)
+
+    def _noise(self, seeds: Sequence[int]) -> torch.Tensor:
+        """Each session's noise from its own seed, so a reply does not depend on its batch."""
+        config = self.backbone.config
+        shape = (config.horizon, config.action_dim)
+        noise = [torch.randn(shape, generator=torch.Generator().manual_seed(s)) for s in seeds]
+        return torch.stack(noise).to(self.device)
+
+
+class _Clock:
+    """Wall-clock laps that wait for the accelerator, so each stage is charged its own work."""
+
+    def __init__(self, device: torch.device) -> None:
+        self.device = device
+        self.last = self._now()
+
+    def _now(self) -> float:
+        if self.device.type == "cuda":
+            torch.cuda.synchronize(self.device)
+        return time.perf_counter()
+
+    def lap(self) -> float:
+        now = self._now()
+        elapsed, self.last = (now - self.last) * 1000.0, now
+        return elapsed
