@@ -68,6 +68,24 @@ class CATTTBlock(nn.Module):
         K, V = self.memory_kv(M, position)
         return gradient_sums(K, V, self.W1, self.W2, mask)
 
+    def memory_frame_sums(
+        self, M: torch.Tensor, position: torch.Tensor, mask: torch.Tensor, tokens_per_frame: int
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Gradient sums of each memory frame on its own.
+
+        M: (B, F * S, w) frames of S tokens   position, mask: (B, F * S)  ->  (B, F, H, d, d) x 2
+        """
+        K, V = self.memory_kv(M, position)  # (B, H, F * S, d)
+        b, h, n, d = K.shape
+        f = n // tokens_per_frame
+
+        def per_frame(x: torch.Tensor) -> torch.Tensor:  # (B, H, F*S, d) -> (B*F, H, S, d)
+            return x.view(b, h, f, tokens_per_frame, d).transpose(1, 2).reshape(b * f, h, -1, d)
+
+        frame_mask = mask.reshape(b * f, tokens_per_frame)
+        S1, S2 = gradient_sums(per_frame(K), per_frame(V), self.W1, self.W2, frame_mask)
+        return S1.view(b, f, h, d, d), S2.view(b, f, h, d, d)
+
     def forward(
         self,
         Z: torch.Tensor,

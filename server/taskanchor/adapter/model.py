@@ -97,9 +97,9 @@ class TaskAnchorAdapter(nn.Module):
         b, s, _ = M.shape
         position = frame_index[:, None].expand(b, s)
         mask = torch.ones((b, s), dtype=torch.bool, device=M.device)
-        sums = [block.memory_sums(M, position, mask) for block in self.blocks]
-        s1 = torch.stack([s1 for s1, _ in sums], dim=1)
-        s2 = torch.stack([s2 for _, s2 in sums], dim=1)
+        sums = [block.memory_frame_sums(M, position, mask, s) for block in self.blocks]
+        s1 = torch.stack([s1[:, 0] for s1, _ in sums], dim=1)
+        s2 = torch.stack([s2[:, 0] for _, s2 in sums], dim=1)
         return SumsBatch(s1, s2, torch.full((b,), s, device=M.device))
 
     def empty_memory(self, serving: bool = True) -> Memory:
@@ -149,6 +149,34 @@ class TaskAnchorAdapter(nn.Module):
             Z = block(Z, sums.s1[:, layer], sums.s2[:, layer], sums.count, self.eta)
         return self._heads(X, Z)
 
+    def forward_episodes(
+        self, frames: torch.Tensor, valid: torch.Tensor, query: torch.Tensor
+    ) -> AdapterOutput:
+        """Teacher-forced training over whole episodes: step k reads frames 0 .. k-1.
+
+        The memory's gradient sums are sums of per-frame terms, so each frame's terms are computed
+        once and an exclusive cumulative sum gives every step its memory: the reference path's
+        numbers at a cost linear, not quadratic, in the episode length.
+
+        frames: (E, K, T, d_b) current tokens at every replanning step of E episodes
+        valid: (E, K) True for real steps (padding only at the end)
+        query: (E, Q) the steps to produce outputs for
+        -> AdapterOutput over the E * Q queried steps, episode-major
+        """
+        e, k, t, d_b = frames.shape
+        s = self.config.tokens_per_frame
+        M = self.P_in(self.compress(frames.reshape(e * k, t, d_b)).reshape(e, k * s, d_b))
+        position = torch.arange(k, device=frames.device).repeat_interleave(s).expand(e, -1)
+        mask = valid.repeat_interleave(s, dim=1)
+        X = frames[torch.arange(e, device=frames.device)[:, None], query]  # (E, Q, T, d_b)
+        X = X.reshape(-1, t, d_b)
+        count = (s * query).reshape(-1)  # frames 0 .. q-1 are all real when step q is
+        Z = self._query_stream(X)
+        for block in self.blocks:
+            S1, S2 = block.memory_frame_sums(M, position, mask, s)  # (E, K, H, d, d)
+            Z = block(Z, _before(S1, query), _before(S2, query), count, self.eta)
+        return self._heads(X, Z)
+
     def step(
         self, X: torch.Tensor, memories: Sequence[Memory]
     ) -> tuple[AdapterOutput, list[Memory]]:
@@ -170,3 +198,11 @@ class TaskAnchorAdapter(nn.Module):
             out = self.forward(X, history)
             return out, [m.append(frames[i]) for i, m in enumerate(memories)]
         raise TypeError("memories must be all MemoryBank or all RunningSums")
+
+
+def _before(per_frame: torch.Tensor, query: torch.Tensor) -> torch.Tensor:
+    """Sum of the frames before each queried step.   (E, K, ...), (E, Q)  ->  (E * Q, ...)"""
+    inclusive = per_frame.cumsum(dim=1)
+    exclusive = torch.cat((torch.zeros_like(inclusive[:, :1]), inclusive[:, :-1]), dim=1)
+    picked = exclusive[torch.arange(query.shape[0], device=query.device)[:, None], query]
+    return picked.flatten(0, 1)

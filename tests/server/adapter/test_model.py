@@ -197,3 +197,26 @@ def test_mixed_memory_kinds_are_refused(make_adapter, config):
     X = episode_tokens(config, 1, torch.float32)[0].expand(2, -1, -1)
     with pytest.raises(TypeError, match="all MemoryBank or all RunningSums"):
         adapter.step(X, [MemoryBank(), adapter.empty_memory()])
+
+
+@torch.no_grad()
+def test_teacher_forced_episodes_equal_the_reference_path_step_by_step(make_adapter, config):
+    adapter = make_adapter(config, torch.float64)
+    lengths = [9, 5]
+    episodes = [episode_tokens(config, n, torch.float64, seed=n)[:, 0] for n in lengths]
+    frames = torch.zeros(2, 9, config.layout.num_tokens, config.d_b, dtype=torch.float64)
+    valid = torch.zeros(2, 9, dtype=torch.bool)
+    for i, episode in enumerate(episodes):
+        frames[i, : len(episode)], valid[i, : len(episode)] = episode, True
+    query = torch.tensor([[0, 4, 8], [1, 2, 4]])
+    out = adapter.forward_episodes(frames, valid, query)
+    for e, steps in enumerate(query.tolist()):
+        for j, k in enumerate(steps):
+            bank = MemoryBank(tuple(adapter.compress(episodes[e][i : i + 1])[0] for i in range(k)))
+            history = HistoryBatch.from_banks(
+                [bank], config.tokens_per_frame, config.d_b, episodes[e][:1]
+            )
+            reference = adapter(episodes[e][k : k + 1], history)
+            row = e * len(steps) + j
+            assert (out.dX[row] - reference.dX[0]).abs().max() < 1e-9
+            assert (out.p[row] - reference.p[0]).abs().max() < 1e-9

@@ -1,0 +1,70 @@
+"""Training hyper-parameters (SPEC.md section 5, at the scale of a 2-core laptop)."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+
+def _require(condition: bool, message: str) -> None:
+    if not condition:
+        raise ValueError(message)
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    stage1_steps: int = 3000  # reactive pre-training: encoder + fusion + action head
+    stage2_steps: int = 3000  # post-training on frozen visual features (every variant)
+    adapter_warmup_steps: int = 600  # first stage-2 updates train only the adapter
+    batch_size: int = 64  # samples per update (stage 2: episodes x queries)
+    queries_per_episode: int = 8  # stage 2: replanning steps supervised per sampled episode
+    lr: float = 3e-4
+    weight_decay: float = 0.01
+    betas: tuple[float, float] = (0.9, 0.95)
+    grad_clip: float = 1.0
+    lr_warmup_steps: int = 100
+    lambda_coord: float = 1.0  # L = L_act + lambda_coord * L_coord
+    recon_weight: float = 1.0  # stage-1 auxiliary image reconstruction (keeps features generic)
+    frame_stride: int = 2  # keep every n-th demonstration frame as a training sample
+    replan_stride: int = 10  # control steps between replanning calls = between memory frames
+    val_fraction: float = 0.05  # episodes held out for the periodic validation loss
+    log_every: int = 50
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        _require(self.stage1_steps >= 0 and self.stage2_steps >= 1, "step counts must be positive")
+        _require(0 <= self.adapter_warmup_steps <= self.stage2_steps, "warm-up must fit in stage 2")
+        _require(self.batch_size >= 1 and self.queries_per_episode >= 1, "batch sizes must be >= 1")
+        _require(
+            self.batch_size % self.queries_per_episode == 0,
+            "batch_size must be a multiple of queries",
+        )
+        _require(self.lr > 0 and self.grad_clip > 0, "lr and grad_clip must be > 0")
+        _require(
+            self.replan_stride % self.frame_stride == 0,
+            "replan_stride must be a multiple of frame_stride",
+        )
+        _require(0.0 <= self.val_fraction < 0.5, "val_fraction must be in [0, 0.5)")
+        _require(self.lambda_coord >= 0 and self.recon_weight >= 0, "loss weights must be >= 0")
+
+    @property
+    def memory_stride(self) -> int:
+        """Stored frames between two memory frames."""
+        return self.replan_stride // self.frame_stride
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+QUICK = TrainConfig(
+    stage1_steps=40,
+    stage2_steps=40,
+    adapter_warmup_steps=10,
+    batch_size=16,
+    queries_per_episode=4,
+    lr=1e-3,
+    lr_warmup_steps=5,
+    log_every=10,
+    val_fraction=0.0,
+)

@@ -1,0 +1,317 @@
+"""The two training stages of SPEC.md section 5, end to end: demonstrations -> checkpoint.
+
+Stage 1 trains the reactive VLA (encoder, fusion, flow head) on every task's demonstrations:
+the "pretrained VLA" and the baseline. Stage 2 freezes the encoder and caches its features,
+adds the adapter (variants other than `reactive`), trains only the adapter for a warm-up, then
+adapter + fusion + action head with L = L_act + lambda_coord * L_coord, the prompt built from
+the ground-truth coordinate p* (teacher forcing). `reactive` gets the same stage-2 budget on
+fusion + action head alone.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from taskanchor.adapter import build_prompt
+from taskanchor.backbone import BackboneConfig
+from taskanchor.backbone.tokenizer import vocabulary_of
+from taskanchor.policy import (
+    Variant,
+    VLAPolicy,
+    build_policy,
+    load_checkpoint,
+    save_checkpoint,
+    small_adapter_config,
+)
+from taskanchor.training.batches import sample_episode_steps, sample_frames
+from taskanchor.training.config import TrainConfig
+from taskanchor.training.data import DemoData, load_demos
+from taskanchor.training.features import encode_all
+from taskanchor.training.loop import optimise
+from taskanchor.training.reconstruction import GridDecoder, reconstruction_loss
+
+STAGE1_DIR = "stage1"
+LOG_FILE = "train_log.jsonl"
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    policy: VLAPolicy
+    out: Path
+    log: list[dict[str, float]]
+    wall_s: dict[str, float]
+
+
+class _Batches:
+    """Tensors of sampled frames: states and action chunks normalized, prompts built."""
+
+    def __init__(self, data: DemoData, policy: VLAPolicy) -> None:
+        self.data, self.policy = data, policy
+
+    def targets(self, frames: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+        norm = self.policy.normalizer
+        state = norm.state(torch.from_numpy(self.data.state[frames]))
+        chunk = norm.action(torch.from_numpy(self.data.chunks[frames]))
+        return state, chunk
+
+    def prompts(self, frames: np.ndarray, with_coordinate: bool) -> list[str]:
+        texts = self.data.instructions_of(frames)
+        if not with_coordinate:
+            return [build_prompt(t, None) for t in texts]
+        return [
+            build_prompt(t, float(p))
+            for t, p in zip(texts, self.data.coordinate[frames], strict=True)
+        ]
+
+
+def train(
+    data_dir: Path,
+    variant: Variant,
+    out: Path,
+    config: TrainConfig | None = None,
+    pretrained: Path | None = None,
+    progress: bool = True,
+) -> TrainResult:
+    config = config or TrainConfig()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / LOG_FILE).unlink(missing_ok=True)
+    torch.manual_seed(config.seed)
+    wall: dict[str, float] = {}
+    t = time.perf_counter()
+    reference = load_checkpoint(pretrained) if pretrained else None
+    backbone_config = reference.backbone.config if reference else BackboneConfig()
+    data = load_demos(
+        data_dir, backbone_config.cameras, backbone_config.horizon, config.frame_stride, progress
+    )
+    wall["load_data"] = time.perf_counter() - t
+    train_ids, val_ids = data.split(config.val_fraction, config.seed)
+    log: list[dict[str, float]] = []
+
+    t = time.perf_counter()
+    if reference is None:
+        reference, rows = _stage1(data, backbone_config, train_ids, val_ids, config, out, progress)
+        log += rows
+        save_checkpoint(
+            reference, out / STAGE1_DIR, training=_provenance(data_dir, data, config, "stage 1")
+        )
+    wall["stage1"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    features = encode_all(reference.backbone, data.images, progress=progress)
+    wall["encode_features"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    policy = _stage2_policy(reference, variant, data)
+    log += _stage2(policy, data, features, train_ids, val_ids, config, out, progress)
+    wall["stage2"] = time.perf_counter() - t
+    wall["total"] = sum(wall.values())
+    provenance = _provenance(data_dir, data, config, "stage 1 + stage 2")
+    provenance.update(
+        wall_s=wall, pretrained=str(pretrained) if pretrained else None, final=log[-1]
+    )
+    save_checkpoint(policy.eval(), out, training=provenance)
+    return TrainResult(policy=policy.eval(), out=out, log=log, wall_s=wall)
+
+
+# ---- stage 1 --------------------------------------------------------------------------------
+
+
+def _stage1(
+    data: DemoData,
+    backbone_config: BackboneConfig,
+    train_ids: np.ndarray,
+    val_ids: np.ndarray,
+    config: TrainConfig,
+    out: Path,
+    progress: bool,
+) -> tuple[VLAPolicy, list[dict[str, float]]]:
+    backbone_config = BackboneConfig.from_dict(
+        {**backbone_config.to_dict(), "vocabulary": vocabulary_of(data.instructions)}
+    )
+    policy = build_policy(
+        Variant.REACTIVE,
+        backbone_config,
+        None,
+        instructions=data.instructions,
+        trained=True,
+        description="stage 1: the reactive VLA trained on every task's demonstrations",
+    )
+    policy.normalizer.fit(torch.from_numpy(data.state), torch.from_numpy(data.chunks).flatten(0, 1))
+    decoder = GridDecoder(backbone_config)
+    backbone, batches = policy.backbone.train(), _Batches(data, policy)
+    rng, generator = np.random.default_rng(config.seed), torch.Generator().manual_seed(config.seed)
+
+    def step(_: int) -> dict[str, torch.Tensor]:
+        frames = sample_frames(rng, data, train_ids, config.batch_size)
+        images = torch.from_numpy(data.images[frames])
+        state, chunk = batches.targets(frames)
+        X = backbone.encode_images(images)
+        action_loss = backbone.action_loss(
+            X, batches.prompts(frames, False), state, chunk, generator
+        )
+        recon_loss = reconstruction_loss(decoder, X, images)
+        return {
+            "loss": action_loss + config.recon_weight * recon_loss,
+            "action_loss": action_loss,
+            "recon_loss": recon_loss,
+        }
+
+    val_frames = _validation_frames(data, val_ids, config)
+
+    @torch.no_grad()
+    def validate() -> dict[str, float]:
+        backbone.eval()
+        state, chunk = batches.targets(val_frames)
+        X = backbone.encode_images(torch.from_numpy(data.images[val_frames]))
+        g = torch.Generator().manual_seed(0)
+        loss = backbone.action_loss(X, batches.prompts(val_frames, False), state, chunk, g)
+        backbone.train()
+        return {"action_loss": float(loss)}
+
+    params = [*backbone.parameters(), *decoder.parameters()]
+    rows = optimise(
+        params,
+        step,
+        config.stage1_steps,
+        config,
+        "stage1",
+        out / LOG_FILE,
+        validate if len(val_frames) else None,
+        progress,
+    )
+    return policy.eval(), rows
+
+
+# ---- stage 2 --------------------------------------------------------------------------------
+
+
+def _stage2_policy(reference: VLAPolicy, variant: Variant, data: DemoData) -> VLAPolicy:
+    backbone_config = reference.backbone.config
+    adapter_config = small_adapter_config(backbone_config) if variant.uses_adapter else None
+    policy = build_policy(
+        variant,
+        backbone_config,
+        adapter_config,
+        instructions=data.instructions,
+        trained=True,
+        description=f"{variant.value}: stage 2 on frozen visual features of the stage-1 VLA",
+    )
+    policy.backbone.load_state_dict(reference.backbone.state_dict())
+    policy.normalizer.load_state_dict(reference.normalizer.state_dict())
+    return policy
+
+
+def _stage2(
+    policy: VLAPolicy,
+    data: DemoData,
+    features: torch.Tensor,
+    train_ids: np.ndarray,
+    val_ids: np.ndarray,
+    config: TrainConfig,
+    out: Path,
+    progress: bool,
+) -> list[dict[str, float]]:
+    backbone, adapter, variant = policy.backbone, policy.adapter, policy.variant
+    backbone.encoder.requires_grad_(False)  # frozen visual encoder: its features are cached
+    downstream = [*backbone.fusion.parameters(), *backbone.action_head.parameters()]
+    batches = _Batches(data, policy)
+    rng, generator = (
+        np.random.default_rng(config.seed + 1),
+        torch.Generator().manual_seed(config.seed + 1),
+    )
+    episodes = config.batch_size // config.queries_per_episode
+
+    def losses(frames_or_steps, train: bool) -> dict[str, torch.Tensor]:
+        g = generator if train else torch.Generator().manual_seed(0)
+        if adapter is None:
+            frames = frames_or_steps
+            state, chunk = batches.targets(frames)
+            X = features[frames].float()
+            loss = backbone.action_loss(X, batches.prompts(frames, False), state, chunk, g)
+            return {"loss": loss, "action_loss": loss}
+        steps = frames_or_steps
+        out_ = adapter.forward_episodes(
+            features[steps.frames].float(),
+            torch.from_numpy(steps.valid),
+            torch.from_numpy(steps.query),
+        )
+        X = out_.X_tilde if variant.uses_residual else features[steps.samples].float()
+        state, chunk = batches.targets(steps.samples)
+        prompts = batches.prompts(steps.samples, variant.uses_coordinate)  # teacher forcing: p*
+        action_loss = backbone.action_loss(X, prompts, state, chunk, g)
+        coord_loss = F.mse_loss(out_.p, torch.from_numpy(data.coordinate[steps.samples]))
+        return {
+            "loss": action_loss + config.lambda_coord * coord_loss,
+            "action_loss": action_loss,
+            "coord_loss": coord_loss,
+            "coord_mae": (out_.p - torch.from_numpy(data.coordinate[steps.samples]))
+            .abs()
+            .mean()
+            .detach(),
+        }
+
+    def sample(r: np.random.Generator, pool: np.ndarray):
+        if adapter is None:
+            return sample_frames(r, data, pool, config.batch_size)
+        return sample_episode_steps(
+            r, data, pool, episodes, config.queries_per_episode, config.memory_stride
+        )
+
+    def step(i: int) -> dict[str, torch.Tensor]:
+        warming_up = adapter is not None and i < config.adapter_warmup_steps
+        for p in downstream:
+            p.requires_grad_(not warming_up)
+        return losses(sample(rng, train_ids), train=True)
+
+    val_batch = sample(np.random.default_rng(12345), val_ids) if len(val_ids) else None
+    modules = [m for m in (backbone, adapter) if m is not None]
+
+    @torch.no_grad()
+    def validate() -> dict[str, float]:
+        for m in modules:
+            m.eval()
+        result = {k: float(v) for k, v in losses(val_batch, train=False).items() if k != "loss"}
+        for m in modules:
+            m.train()
+        return result
+
+    for m in modules:
+        m.train()
+    params = downstream + ([] if adapter is None else list(adapter.parameters()))
+    return optimise(
+        params,
+        step,
+        config.stage2_steps,
+        config,
+        f"stage2-{variant.value}",
+        out / LOG_FILE,
+        validate if val_batch is not None else None,
+        progress,
+    )
+
+
+def _validation_frames(data: DemoData, val_ids: np.ndarray, config: TrainConfig) -> np.ndarray:
+    if not len(val_ids):
+        return np.zeros(0, np.int64)
+    return sample_frames(
+        np.random.default_rng(12345), data, val_ids, min(256, 4 * config.batch_size)
+    )
+
+
+def _provenance(data_dir: Path, data: DemoData, config: TrainConfig, stages: str) -> dict:
+    return {
+        "stages": stages,
+        "data": str(data_dir),
+        "episodes": data.num_episodes,
+        "frames": data.num_frames,
+        "config": config.to_dict(),
+        "command": " ".join(sys.argv),
+    }
