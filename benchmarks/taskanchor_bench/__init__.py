@@ -1,0 +1,1 @@
+"""Benchmarks of the TaskAnchor system; results with their commands in benchmarks/results/."""
