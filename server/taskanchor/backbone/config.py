@@ -29,7 +29,7 @@ class BackboneConfig:
     fusion_layers: int = 3
     head_layers: int = 2
     heads: int = 4
-    max_text_len: int = 64  # prompt tokens
+    max_text_len: int = 128  # prompt tokens (unknown words are spelled out byte by byte)
     vocabulary: tuple[str, ...] = ()  # words of the tokenizer beyond tags and digits
     flow_steps: int = 10  # Euler steps of the flow-matching sampler
     dropout: float = 0.0

@@ -28,13 +28,18 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--stage1-steps", type=int, help="override the number of stage-1 updates")
     parser.add_argument("--stage2-steps", type=int, help="override the number of stage-2 updates")
     parser.add_argument("--seed", type=int, help="override the training seed")
+    parser.add_argument("--threads", type=int, help="torch threads (default: torch's choice)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    import torch
+
     from taskanchor.training import QUICK, TrainConfig, train
 
+    if args.threads:
+        torch.set_num_threads(args.threads)
     config = QUICK if args.quick else TrainConfig()
     overrides = {
         "stage1_steps": args.stage1_steps,

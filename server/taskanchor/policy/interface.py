@@ -71,6 +71,10 @@ class Policy(Protocol):
 
     def memory_nbytes(self, memory: Any) -> int: ...
 
+    def check_instruction(self, instruction: str) -> None:
+        """Raise ValueError with a message if the model cannot take this instruction."""
+        ...
+
     def act_batch(self, inputs: Sequence[PolicyInput]) -> list[PolicyOutput]:
         """One forward for several sessions; outputs in input order."""
         ...

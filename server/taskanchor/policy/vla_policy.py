@@ -103,6 +103,12 @@ class VLAPolicy(nn.Module):
             for i in range(len(inputs))
         ]
 
+    def check_instruction(self, instruction: str) -> None:
+        """Raise ValueError if the instruction cannot be read by the model (e.g. too long)."""
+        self.backbone.tokenizer.encode(
+            [build_prompt(instruction, 0.5)], self.backbone.config.max_text_len
+        )
+
     def warmup(self) -> None:
         cams = self.metadata.cameras
         dummy = PolicyInput(

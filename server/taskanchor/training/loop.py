@@ -64,14 +64,13 @@ def optimise(
             rows.append(row)
             window = {}
             bar.set_postfix({k: f"{v:.4f}" for k, v in row.items() if "loss" in k})
-            _log(row, log_path, progress)
+            _log(row, log_path)
     return rows
 
 
-def _log(row: dict[str, float], path: Path | None, progress: bool) -> None:
+def _log(row: dict[str, float], path: Path | None) -> None:
     if path is not None:
         with path.open("a") as f:
             f.write(json.dumps(row) + "\n")
-    if progress:
-        losses = " ".join(f"{k}={v:.4f}" for k, v in row.items() if "loss" in k or "mae" in k)
-        tqdm.write(f"[{row['stage']}] step {row['step']}: {losses}")
+    losses = " ".join(f"{k}={v:.4f}" for k, v in row.items() if "loss" in k or "mae" in k)
+    tqdm.write(f"[{row['stage']}] step {row['step']}: {losses} ({row['elapsed_s']:.0f} s)")

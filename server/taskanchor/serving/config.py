@@ -1,0 +1,61 @@
+"""The configuration of one server process: what to load, where to listen, and the limits."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from taskanchor.policy.vla_policy import MEMORY_PATHS
+from taskanchor.serving.batching import BatchingConfig
+from taskanchor.serving.sessions import SessionLimits
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """checkpoint: "default" (the shipped policy) or a checkpoint folder; memory_path: the
+    adapter's constant-size running sums ("serving") or the paper's full memory bank
+    ("reference"); device: a torch device, or "auto" (cuda when there is one); threads: torch
+    CPU threads (None: torch's default)."""
+
+    checkpoint: str = "default"
+    memory_path: str = "serving"
+    device: str = "auto"
+    threads: int | None = None
+
+    def __post_init__(self) -> None:
+        if not self.checkpoint:
+            raise ValueError("checkpoint must be 'default' or a checkpoint folder")
+        if self.memory_path not in MEMORY_PATHS:
+            raise ValueError(f"memory_path must be one of {MEMORY_PATHS}, got {self.memory_path!r}")
+        if self.threads is not None and self.threads < 1:
+            raise ValueError(f"threads must be >= 1, got {self.threads}")
+
+
+@dataclass(frozen=True)
+class ServerConfig:
+    """grpc_port None: no gRPC server. Port 0: any free port (the tests use it)."""
+
+    host: str = "0.0.0.0"
+    http_port: int = 8000
+    grpc_port: int | None = 50051
+    max_request_bytes: int = 16 * 2**20
+    shutdown_grace_s: float = 10.0  # in-flight calls get this long to finish on SIGTERM
+    model: ModelConfig = field(default_factory=ModelConfig)
+    batching: BatchingConfig = field(default_factory=BatchingConfig)
+    sessions: SessionLimits = field(default_factory=SessionLimits)
+
+    def __post_init__(self) -> None:
+        for name in ("http_port", "grpc_port"):
+            port = getattr(self, name)
+            if port is not None and not 0 <= port <= 65535:
+                raise ValueError(f"{name} must be in 0..65535, got {port}")
+        if self.http_port != 0 and self.http_port == self.grpc_port:
+            raise ValueError(f"http_port and grpc_port are both {self.http_port}")
+        if self.max_request_bytes < 1024:
+            raise ValueError(f"max_request_bytes must be >= 1024, got {self.max_request_bytes}")
+        if self.shutdown_grace_s < 0:
+            raise ValueError(f"shutdown_grace_s must be >= 0, got {self.shutdown_grace_s}")
+
+    @property
+    def sweep_interval_s(self) -> float:
+        """How often idle sessions are swept out (they also expire when next looked up)."""
+        return min(30.0, self.sessions.idle_ttl_s / 4)

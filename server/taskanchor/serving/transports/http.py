@@ -1,0 +1,334 @@
+"""The HTTP frontend (FastAPI): decode, call the service, encode; nothing else lives here.
+
+Bodies are msgpack or JSON (docs/protocol.md); the size limit is enforced while the body is
+read, before anything parses it. Service errors become `{"error": {...}}` with their status.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+from typing import Any
+
+from fastapi import FastAPI, Request, Response
+from fastapi.openapi.utils import get_openapi
+from pydantic.json_schema import models_json_schema
+from starlette.exceptions import HTTPException
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+from taskanchor import __version__
+from taskanchor.serving.auth import ApiKeys, Caller
+from taskanchor.serving.errors import BadRequest, NotReady, ServiceError, TooLarge
+from taskanchor.serving.metrics import CONTENT_TYPE as METRICS_CONTENT_TYPE
+from taskanchor.serving.metrics import ServerMetrics
+from taskanchor.serving.service import PolicyService, RequestTiming
+from taskanchor.serving.transports import schemas
+from taskanchor.serving.transports.wire import (
+    Encoding,
+    decode_map,
+    encode,
+    error_to_wire,
+    metadata_to_wire,
+    reply_encoding,
+    reply_to_wire,
+    request_encoding,
+    session_to_wire,
+)
+
+log = logging.getLogger(__name__)
+
+DESCRIPTION = """\
+The TaskAnchor policy server: episode sessions that own a memory bank, and act calls that return
+an action chunk and the predicted task-state coordinate. Request bodies are `application/json`
+(arrays as nested lists) or `application/msgpack` (arrays as openpi encodes them); the reply uses
+the request's encoding. The wire protocol is docs/protocol.md in the repository.
+"""
+
+_ERRORS = {
+    400: "malformed body or field",
+    401: "missing or unknown API key",
+    403: "the session belongs to another API key",
+    404: "unknown or expired session: create a new session",
+    409: "step out of order, or a retry with a different observation",
+    413: "body larger than the server's limit",
+    415: "Content-Type neither application/json nor application/msgpack",
+    422: "observation does not match /v1/metadata",
+    503: "model still loading",
+}
+
+
+def _both_encodings(model: type) -> dict[str, Any]:
+    ref = {"schema": {"$ref": f"#/components/schemas/{model.__name__}"}}
+    return {"application/json": ref, "application/msgpack": ref}
+
+
+def _errors(*codes: int) -> dict[int | str, dict[str, Any]]:
+    return {code: {"model": schemas.ErrorReply, "description": _ERRORS[code]} for code in codes}
+
+
+def _responses(model: type, status: int, *errors: int) -> dict[int | str, dict[str, Any]]:
+    success = {"model": model, "description": "success", "content": _both_encodings(model)}
+    return {status: success, **_errors(*errors)}
+
+
+def _body(model: type) -> dict[str, Any]:
+    return {"requestBody": {"required": True, "content": _both_encodings(model)}}
+
+
+@dataclass(frozen=True)
+class _Call:
+    caller: Caller
+    encoding: Encoding
+    body: dict[str, Any]
+    timing: RequestTiming
+
+
+class HttpFrontend:
+    def __init__(self, service: PolicyService, api_keys: ApiKeys, max_request_bytes: int) -> None:
+        self.service = service
+        self.api_keys = api_keys
+        self.max_request_bytes = max_request_bytes
+
+    def build_app(self) -> FastAPI:
+        app = FastAPI(
+            title="TaskAnchor policy server", version=__version__, description=DESCRIPTION
+        )
+        app.add_middleware(_RequestMetrics, metrics=self.service.metrics)
+        app.add_exception_handler(ServiceError, self._service_error)
+        app.add_exception_handler(HTTPException, self._http_error)
+        app.add_exception_handler(Exception, self._unexpected_error)
+        route = app.add_api_route
+        route("/healthz", self.healthz, methods=["GET"], responses=_responses(schemas.Health, 200))
+        route(
+            "/readyz", self.readyz, methods=["GET"], responses=_responses(schemas.Health, 200, 503)
+        )
+        route("/metrics", self.metrics, methods=["GET"], response_class=Response)
+        route(
+            "/v1/metadata",
+            self.metadata,
+            methods=["GET"],
+            responses=_responses(schemas.Metadata, 200, 401, 503),
+        )
+        route(
+            "/v1/sessions",
+            self.create_session,
+            methods=["POST"],
+            status_code=201,
+            responses=_responses(schemas.Session, 201, 400, 401, 413, 415, 503),
+            openapi_extra=_body(schemas.CreateSessionRequest),
+        )
+        route(
+            "/v1/sessions/{session_id}",
+            self.get_session,
+            methods=["GET"],
+            responses=_responses(schemas.Session, 200, 401, 403, 404, 503),
+        )
+        route(
+            "/v1/sessions/{session_id}",
+            self.close_session,
+            methods=["DELETE"],
+            status_code=204,
+            response_class=Response,
+            responses={204: {"description": "closed"}, **_errors(401, 403, 404, 503)},
+        )
+        act_errors = (400, 401, 403, 404, 409, 413, 415, 422, 503)
+        route(
+            "/v1/sessions/{session_id}/act",
+            self.act,
+            methods=["POST"],
+            responses=_responses(schemas.ActReply, 200, *act_errors),
+            openapi_extra=_body(schemas.ActRequest),
+        )
+        route(
+            "/act",
+            self.act_by_body,
+            methods=["POST"],
+            responses=_responses(schemas.ActReply, 200, *act_errors),
+            openapi_extra=_body(schemas.ActBySessionRequest),
+        )
+        app.openapi = lambda: _openapi(app)  # type: ignore[method-assign]
+        return app
+
+    # ---- endpoints --------------------------------------------------------------------------
+
+    async def healthz(self) -> Response:
+        """Alive: answers while the process runs, also during a model forward."""
+        return self._reply({"status": "ok"}, Encoding.JSON)
+
+    async def readyz(self) -> Response:
+        """200 once the model is loaded and warmed up, 503 before."""
+        if not self.service.ready:
+            raise NotReady()
+        return self._reply({"status": "ready"}, Encoding.JSON)
+
+    async def metrics(self) -> Response:
+        """Prometheus metrics: requests, stage latencies, batch sizes, sessions."""
+        return Response(self.service.metrics.render(), media_type=METRICS_CONTENT_TYPE)
+
+    async def metadata(self, request: Request) -> Response:
+        """What the model is and what an observation must hold."""
+        self._caller(request)
+        return self._reply(metadata_to_wire(self.service.metadata), self._encoding(request))
+
+    async def create_session(self, request: Request) -> Response:
+        """Start an episode: `{"instruction", "seed"?}` -> 201 session."""
+        call = await self._read(request)
+        session = await self.service.create_session(
+            _field(call.body, "instruction"), call.body.get("seed"), call.caller
+        )
+        return self._reply(session_to_wire(session), call.encoding, status=201)
+
+    async def get_session(self, session_id: str, request: Request) -> Response:
+        """The session's progress: next step, memory frames, last coordinate."""
+        session = await self.service.get_session(session_id, self._caller(request))
+        return self._reply(session_to_wire(session), self._encoding(request))
+
+    async def close_session(self, session_id: str, request: Request) -> Response:
+        """End the episode and free its memory."""
+        await self.service.close_session(session_id, self._caller(request))
+        return Response(status_code=204)
+
+    async def act(self, session_id: str, request: Request) -> Response:
+        """One replanning step of the session: `{"step", "observation"}` -> the action chunk."""
+        call = await self._read(request)
+        return await self._act(call, session_id)
+
+    async def act_by_body(self, request: Request) -> Response:
+        """The same as `/v1/sessions/{id}/act`, the session id in the body."""
+        call = await self._read(request)
+        return await self._act(call, _field(call.body, "session_id"))
+
+    # ---- the pieces -------------------------------------------------------------------------
+
+    async def _act(self, call: _Call, session_id: object) -> Response:
+        reply = await self.service.act(
+            session_id,
+            _field(call.body, "step"),
+            _field(call.body, "observation"),
+            call.caller,
+            call.timing,
+        )
+        started = time.perf_counter()
+        response = self._reply(reply_to_wire(reply), call.encoding)
+        self.service.metrics.observe_stages({"encode_reply": _ms_since(started)})
+        return response
+
+    def _caller(self, request: Request) -> Caller:
+        return self.api_keys.authenticate(request.headers.get("authorization"))
+
+    @staticmethod
+    def _encoding(request: Request) -> Encoding:
+        return reply_encoding(request.headers.get("content-type"), request.headers.get("accept"))
+
+    async def _read(self, request: Request) -> _Call:
+        received = time.perf_counter()
+        caller = self._caller(request)
+        encoding = request_encoding(request.headers.get("content-type"))
+        raw = await _read_limited(request, self.max_request_bytes)
+        started = time.perf_counter()
+        body = decode_map(raw, encoding)
+        return _Call(caller, encoding, body, RequestTiming(received, _ms_since(started)))
+
+    @staticmethod
+    def _reply(value: Any, encoding: Encoding, status: int = 200) -> Response:
+        return Response(encode(value, encoding), status_code=status, media_type=encoding.media_type)
+
+    async def _service_error(self, request: Request, error: Exception) -> Response:
+        assert isinstance(error, ServiceError)
+        log.info("%s %s: %s %s", request.method, request.url.path, error.code, error.message)
+        return self._reply(error_to_wire(error), self._encoding(request), status=error.http_status)
+
+    async def _http_error(self, request: Request, error: Exception) -> Response:
+        assert isinstance(error, HTTPException)
+        code = {404: "not_found", 405: "method_not_allowed"}.get(error.status_code, "bad_request")
+        body = {
+            "error": {
+                "code": code,
+                "message": f"{request.method} {request.url.path}: {error.detail}",
+            }
+        }
+        return self._reply(body, Encoding.JSON, status=error.status_code)
+
+    async def _unexpected_error(self, request: Request, error: Exception) -> Response:
+        # The traceback goes to the server log; the client gets a message, never the trace.
+        log.error("%s %s failed", request.method, request.url.path, exc_info=error)
+        message = "internal server error; see the server log"
+        body = {"error": {"code": "internal", "message": message}}
+        return self._reply(body, self._encoding(request), status=500)
+
+
+def _field(body: dict[str, Any], name: str) -> Any:
+    if name not in body:
+        raise BadRequest(f"the body lacks the field {name!r}; see /docs for the request schema")
+    return body[name]
+
+
+def _ms_since(started: float) -> float:
+    return (time.perf_counter() - started) * 1000.0
+
+
+async def _read_limited(request: Request, limit: int) -> bytes:
+    """The body, refused with 413 as soon as it is known to exceed `limit` bytes."""
+    declared = request.headers.get("content-length")
+    if declared is not None and declared.isdigit() and int(declared) > limit:
+        raise _too_large(limit, int(declared))
+    body = bytearray()
+    async for chunk in request.stream():
+        body += chunk
+        if len(body) > limit:
+            raise _too_large(limit)
+    return bytes(body)
+
+
+def _too_large(limit: int, size: int | None = None) -> TooLarge:
+    of_size = "" if size is None else f" of {size} bytes"
+    return TooLarge(
+        f"request body{of_size} exceeds the server's limit of {limit} bytes "
+        "(taskanchor serve --max-request-mb); send fewer or smaller images"
+    )
+
+
+def _openapi(app: FastAPI) -> dict[str, Any]:
+    """FastAPI's document plus the request schemas it cannot see (bodies are read by hand)."""
+    if app.openapi_schema is None:
+        document = get_openapi(
+            title=app.title, version=app.version, description=app.description, routes=app.routes
+        )
+        _, definitions = models_json_schema(
+            [(model, "validation") for model in schemas.REQUEST_MODELS],
+            ref_template="#/components/schemas/{model}",
+        )
+        components = document.setdefault("components", {}).setdefault("schemas", {})
+        components.update(definitions["$defs"])
+        app.openapi_schema = document
+    return app.openapi_schema
+
+
+class _RequestMetrics:
+    """ASGI middleware: every HTTP request counted by route template and status, and timed."""
+
+    def __init__(self, app: ASGIApp, metrics: ServerMetrics) -> None:
+        self.app = app
+        self.metrics = metrics
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        started = time.perf_counter()
+        status = 500
+
+        async def send_with_status(message: Message) -> None:
+            nonlocal status
+            if message["type"] == "http.response.start":
+                status = message["status"]
+            await send(message)
+
+        try:
+            await self.app(scope, receive, send_with_status)
+        finally:
+            route = scope.get("route")
+            endpoint = getattr(route, "path", "unmatched")
+            seconds = time.perf_counter() - started
+            self.metrics.observe_request("http", endpoint, str(status), seconds)

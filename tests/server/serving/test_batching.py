@@ -1,0 +1,120 @@
+"""Micro-batching: concurrent calls of different sessions share a forward, and a batched reply
+equals the one the session gets alone."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from concurrent.futures import ThreadPoolExecutor
+
+import httpx
+import numpy as np
+import pytest
+
+from taskanchor.policy import PolicyInput, PolicyOutput
+from taskanchor.serving import BatchingConfig, MicroBatcher
+from taskanchor.serving.batching import BatchedOutput
+from taskanchor_client import codec
+
+MSGPACK = {"content-type": "application/msgpack"}
+
+
+def _input(seed: int) -> PolicyInput:
+    return PolicyInput(images={}, state=np.zeros(1), instruction="", memory=None, noise_seed=seed)
+
+
+class EchoPolicy:
+    """act_batch that answers each input with its own noise seed, recording batch sizes."""
+
+    def __init__(self, delay_s: float = 0.05, poison: int | None = None) -> None:
+        self.batches: list[int] = []
+        self.delay_s, self.poison = delay_s, poison
+
+    def act_batch(self, inputs):
+        self.batches.append(len(inputs))
+        time.sleep(self.delay_s)
+        if any(i.noise_seed == self.poison for i in inputs):
+            raise ValueError("this input cannot be served")
+        return [
+            PolicyOutput(np.full((1, 1), i.noise_seed, np.float32), None, None, 0) for i in inputs
+        ]
+
+
+async def _submit_all(policy, config, seeds) -> list[BatchedOutput | BaseException]:
+    with ThreadPoolExecutor(1) as executor:
+        batcher = MicroBatcher(policy.act_batch, config, executor)
+        batcher.start()
+        try:
+            return await asyncio.gather(
+                *(batcher.submit(_input(s)) for s in seeds), return_exceptions=True
+            )
+        finally:
+            await batcher.close()
+
+
+def test_batcher_groups_concurrent_calls_and_routes_each_output_back():
+    policy = EchoPolicy()
+    results = asyncio.run(_submit_all(policy, BatchingConfig(4, max_wait_ms=20), range(10)))
+    assert [r.output.actions[0, 0] for r in results] == list(range(10))
+    assert sum(policy.batches) == 10 and max(policy.batches) == 4 and len(policy.batches) == 3
+    assert [r.batch_size for r in results] == [4] * 8 + [2] * 2
+    assert results[-1].queue_ms > results[0].queue_ms  # the last batch waited for a forward
+
+
+def test_batcher_with_batch_size_one_runs_every_call_alone():
+    policy = EchoPolicy(delay_s=0.0)
+    asyncio.run(_submit_all(policy, BatchingConfig(1, max_wait_ms=0), range(5)))
+    assert policy.batches == [1] * 5
+
+
+def test_a_failing_input_fails_only_its_own_call():
+    policy = EchoPolicy(poison=2)
+    results = asyncio.run(_submit_all(policy, BatchingConfig(8, max_wait_ms=20), range(4)))
+    assert isinstance(results[2], ValueError)
+    assert [r.output.actions[0, 0] for i, r in enumerate(results) if i != 2] == [0, 1, 3]
+    assert policy.batches == [4, 1, 1, 1, 1]  # the batch, then each call alone
+
+
+@pytest.mark.parametrize("bad", [{"max_batch_size": 0}, {"max_wait_ms": -1}])
+def test_batching_config_is_validated(bad):
+    with pytest.raises(ValueError):
+        BatchingConfig(**bad)
+
+
+def test_batched_replies_equal_unbatched_ones(start_server, random_observation, reference):
+    sessions, steps = 8, 3
+    rng = np.random.default_rng(21)
+    episodes = [[random_observation(rng) for _ in range(steps)] for _ in range(sessions)]
+    with start_server(batching=BatchingConfig(max_batch_size=8, max_wait_ms=50)) as server:
+
+        async def drive() -> list[list[dict]]:
+            async with httpx.AsyncClient(base_url=server.http_url, timeout=60) as client:
+                ids = []
+                for i in range(sessions):
+                    body = codec.packb({"instruction": server.instruction, "seed": 100 + i})
+                    created = await client.post("/v1/sessions", content=body, headers=MSGPACK)
+                    ids.append(codec.unpackb(created.content)["session_id"])
+                replies: list[list[dict]] = [[] for _ in range(sessions)]
+                for step in range(steps):
+                    sent = [
+                        client.post(
+                            f"/v1/sessions/{sid}/act",
+                            content=codec.packb({"step": step, "observation": episodes[i][step]}),
+                            headers=MSGPACK,
+                        )
+                        for i, sid in enumerate(ids)
+                    ]
+                    for i, response in enumerate(await asyncio.gather(*sent)):
+                        assert response.status_code == 200, response.content
+                        replies[i].append(codec.unpackb(response.content))
+                return replies
+
+        replies = asyncio.run(drive())
+        forwards, single = server.batch_counts()
+    assert forwards < sessions * steps and forwards - single > 0  # batches larger than one
+    for i in range(sessions):
+        alone = reference(server.instruction, 100 + i, episodes[i])
+        for reply, expected in zip(replies[i], alone, strict=True):
+            np.testing.assert_allclose(reply["actions"], expected.actions, atol=1e-5)
+            assert reply["coordinate"] == pytest.approx(expected.coordinate, abs=1e-5)
+            assert reply["memory_frames"] == expected.memory_frames
