@@ -30,7 +30,7 @@ MEMORY_PATHS = ("serving", "reference")
 @dataclass(frozen=True)
 class AdapterStep:
     X: torch.Tensor  # (B, T, d_b) what the fusion module sees
-    coordinates: list[float] | None
+    coordinates: list[float] | None  # the adapter's p_t; None without an adapter
     memories: list[Any]
 
 
@@ -76,7 +76,11 @@ class VLAPolicy(nn.Module):
         return 0
 
     @torch.inference_mode()
-    def act_batch(self, inputs: Sequence[PolicyInput]) -> list[PolicyOutput]:
+    def act_batch(
+        self, inputs: Sequence[PolicyInput], prompt_coordinates: Sequence[float] | None = None
+    ) -> list[PolicyOutput]:
+        """`prompt_coordinates` replaces the predicted coordinate in the prompt (the paper's
+        intervention study: same observation and instruction, only the coordinate changed)."""
         clock = _Clock(self.device)
         images = self._images(inputs)  # (B, V, H, W, 3)
         state = self.normalizer.state(self._tensor([i.state for i in inputs]))
@@ -84,7 +88,10 @@ class VLAPolicy(nn.Module):
         encode_ms = clock.lap()
         step = self.adapter_step(X, [i.memory for i in inputs])
         adapter_ms = clock.lap()
-        prompts = self.prompts([i.instruction for i in inputs], step.coordinates)
+        in_prompt = step.coordinates if self.variant.uses_coordinate else None
+        if prompt_coordinates is not None:
+            in_prompt = list(prompt_coordinates)
+        prompts = self.prompts([i.instruction for i in inputs], in_prompt)
         noise = self._noise([i.noise_seed for i in inputs])
         actions = self.normalizer.unnormalize_action(
             self.backbone.sample_actions(step.X, prompts, state, noise)
@@ -127,8 +134,7 @@ class VLAPolicy(nn.Module):
             return AdapterStep(X=X, coordinates=None, memories=list(memories))
         out, updated = self.adapter.step(X, memories)
         X_fused = out.X_tilde if self.variant.uses_residual else X
-        coordinates = out.p.float().cpu().tolist() if self.variant.uses_coordinate else None
-        return AdapterStep(X=X_fused, coordinates=coordinates, memories=updated)
+        return AdapterStep(X=X_fused, coordinates=out.p.float().cpu().tolist(), memories=updated)
 
     @staticmethod
     def prompts(instructions: Sequence[str], coordinates: Sequence[float] | None) -> list[str]:

@@ -1,0 +1,177 @@
+"""`taskanchor-sim eval`: run the suite against a TaskAnchor server.
+
+Writes OUT/results.json (per task SR, TSR, CSR, coordinate error, latency, every episode; the
+run's wall time as `run.wall_s`), OUT/videos/*.mp4 for the first `--video-episodes` episodes of
+each task and OUT/plots/*.png (predicted coordinate vs p* over the episode) for every episode.
+The scripted expert on the same seeds is added as a reference row.
+
+Exit status: 0 done, 1 the server could not be reached or an episode failed (one line on
+stderr says which and why), 2 bad arguments, 130 interrupted (nothing is written).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+from urllib.parse import urlsplit
+
+from taskanchor_client.errors import PolicyServerError
+from taskanchor_client.runtime import ExecutionProtocol
+from taskanchor_client.session import PolicyClient
+from taskanchor_client.types import Metadata
+from taskanchor_sim.evaluation import (
+    collect,
+    expert_reference,
+    plan_jobs,
+    results_table,
+    write_outputs,
+)
+from taskanchor_sim.evaluation.remote import ServerTarget, run_remote
+from taskanchor_sim.evaluation.runner import EpisodeFailed
+from taskanchor_sim.tasks import TASKS
+
+PROG = "taskanchor-sim eval"
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser("eval", help="evaluate a policy server on the suite")
+    parser.add_argument(
+        "--server",
+        type=_server_url,
+        required=True,
+        help="e.g. http://127.0.0.1:8000 or grpc://127.0.0.1:50051",
+    )
+    parser.add_argument(
+        "--task", type=_task, default="all", help=f"'all' (default) or one of {', '.join(TASKS)}"
+    )
+    parser.add_argument("--episodes", type=_positive, default=10, help="episodes per task")
+    parser.add_argument(
+        "--seed-start", type=int, default=10_000, help="first seed (eval seeds start at 10000)"
+    )
+    parser.add_argument("--workers", type=_positive, default=1, help="parallel simulator processes")
+    parser.add_argument("--out", type=Path, required=True, help="output folder")
+    parser.add_argument("--transport", choices=("http", "grpc"), help="default: from the URL")
+    parser.add_argument(
+        "--encoding", choices=("msgpack", "json"), default="msgpack", help="HTTP bodies"
+    )
+    parser.add_argument("--api-key", help="bearer token, if the server asks for one")
+    parser.add_argument(
+        "--video-episodes",
+        type=_non_negative,
+        default=1,
+        help="videos of the first K episodes per task",
+    )
+    parser.add_argument(
+        "--ready-timeout",
+        type=float,
+        default=30.0,
+        help="seconds to wait for the server to be reachable and ready (default 30)",
+    )
+    parser.add_argument("--no-reference", action="store_true", help="skip the expert reference row")
+    parser.add_argument(
+        "--no-plots", action="store_true", help="skip the per-episode coordinate plots"
+    )
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """The command; server failures and Ctrl-C end it with one line on stderr, no traceback."""
+    try:
+        return _evaluate(args)
+    except (PolicyServerError, EpisodeFailed) as error:
+        print(f"{PROG}: error: {error}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"\n{PROG}: interrupted; nothing written", file=sys.stderr)
+        return 130
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    tasks = list(TASKS) if args.task == "all" else [args.task]
+    jobs = plan_jobs(tasks, args.episodes, args.seed_start, args.video_episodes)
+    target = ServerTarget(args.server, args.transport, args.api_key, args.encoding)
+    metadata = _server_metadata(target, args.ready_timeout)
+    protocol = ExecutionProtocol.from_metadata(metadata)
+    finished, wall_s = collect(
+        run_remote(jobs, target, protocol, args.workers), len(jobs), progress=True
+    )
+    outcomes = {task: finished[task] for task in tasks}  # in the suite's order, not finish order
+    start = time.perf_counter()
+    reference = (
+        {}
+        if args.no_reference
+        else {"expert": expert_reference(tasks, args.episodes, args.seed_start)}
+    )
+    run_info = {
+        "server": args.server,
+        "transport": target.resolved_transport,
+        "workers": args.workers,
+        "seed_start": args.seed_start,
+        "episodes_per_task": args.episodes,
+        "protocol": str(protocol),
+        "policy": {
+            "model_name": metadata.model_name,
+            "model_version": metadata.model_version,
+            "variant": metadata.variant,
+            "trained": metadata.trained,
+        },
+        "wall_s": wall_s,
+        "reference_wall_s": time.perf_counter() - start,
+        "finished": time.strftime("%Y-%m-%d %H:%M:%S %z"),
+        "machine": f"{platform.machine()}, {os.cpu_count()} CPUs",
+        "command": " ".join(sys.argv),
+    }
+    results = write_outputs(args.out, outcomes, reference, run_info, plots=not args.no_plots)
+    print(results_table(results))
+    print(
+        f"{len(jobs)} episodes in {wall_s:.1f} s (wall time) with {args.workers} worker(s); "
+        f"wrote {args.out}"
+    )
+    return 0
+
+
+def _server_metadata(target: ServerTarget, ready_timeout_s: float) -> Metadata:
+    """The server's metadata once it is ready; `TransportError` if it is not within the time."""
+    client: PolicyClient = target.connect()
+    try:
+        if not client.ready():
+            print(f"{PROG}: waiting up to {ready_timeout_s:g} s for {target.url}", file=sys.stderr)
+            client.wait_until_ready(timeout_s=ready_timeout_s)
+        return client.metadata()
+    finally:
+        client.close()
+
+
+def _server_url(text: str) -> str:
+    parts = urlsplit(text)
+    if parts.scheme not in ("http", "https", "grpc") or not parts.netloc:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not a server address: write http://HOST:PORT or grpc://HOST:PORT"
+        )
+    return text
+
+
+def _task(text: str) -> str:
+    if text != "all" and text not in TASKS:
+        raise argparse.ArgumentTypeError(
+            f"unknown task {text!r}; known tasks: all, {', '.join(TASKS)}"
+        )
+    return text
+
+
+def _positive(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def _non_negative(text: str) -> int:
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
+    return value

@@ -1,0 +1,97 @@
+"""`taskanchor-sim record`: expert demonstrations as a LeRobotDataset v3 with milestone labels.
+
+Every frame carries its milestone m and coordinate p* = m / M. Episodes the expert fails are
+left out (and counted), so the dataset holds demonstrations of success only; seeds are taken in
+order from `--seed-start`, so the same command writes the same dataset.
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+from tqdm import tqdm
+
+from taskanchor_sim.dataset import DatasetWriter
+from taskanchor_sim.env import CONTROL_HZ
+from taskanchor_sim.rollout import run_expert_episode
+from taskanchor_sim.tasks import TASKS
+
+ROBOT_TYPE = "taskanchor_mocap_gripper"
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser("record", help="record expert demonstrations (LeRobot v3)")
+    parser.add_argument("--task", default="all", help="a task name or 'all' (default)")
+    parser.add_argument("--episodes", type=_positive, required=True, help="episodes per task")
+    parser.add_argument("--seed-start", type=int, default=0, help="first seed (default 0)")
+    parser.add_argument("--out", type=Path, required=True, help="dataset folder (must not exist)")
+    parser.add_argument("--image-size", type=int, default=96, help="camera size in pixels")
+    parser.add_argument(
+        "--action-noise",
+        type=float,
+        default=0.01,
+        help="DART noise on the executed action in metres (the label stays the clean action)",
+    )
+    parser.add_argument("--workers", type=_positive, default=1, help="parallel simulator processes")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing dataset")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    names = list(TASKS) if args.task == "all" else [args.task]
+    unknown = [n for n in names if n not in TASKS]
+    if unknown:
+        raise SystemExit(f"unknown task {unknown[0]!r}; choose from: all, {', '.join(TASKS)}")
+    jobs = [
+        (name, seed, args.image_size, args.action_noise)
+        for name in names
+        for seed in range(args.seed_start, args.seed_start + args.episodes)
+    ]
+    failed: dict[str, int] = {}
+    try:
+        writer = DatasetWriter(
+            args.out, fps=CONTROL_HZ, robot_type=ROBOT_TYPE, overwrite=args.overwrite
+        )
+    except FileExistsError as error:
+        raise SystemExit(f"taskanchor-sim record: {error}") from None
+    with writer as w:
+        for name, frames, success in tqdm(
+            _rollouts(jobs, args.workers), total=len(jobs), desc="record"
+        ):
+            if not success:
+                failed[name] = failed.get(name, 0) + 1
+                continue
+            w.add_episode(task=TASKS[name].instruction, frames=frames)
+    written = len(jobs) - sum(failed.values())
+    print(f"wrote {written} episodes to {args.out}", file=sys.stderr)
+    for name, count in failed.items():
+        print(f"  left out {count} failed expert episode(s) of {name}", file=sys.stderr)
+    return 0
+
+
+def _rollouts(jobs: list[tuple], workers: int) -> Iterator[tuple[str, list[dict[str, Any]], bool]]:
+    if workers == 1:
+        yield from map(_rollout, jobs)
+        return
+    with multiprocessing.get_context("spawn").Pool(workers) as pool:
+        yield from pool.imap(_rollout, jobs, chunksize=4)
+
+
+def _rollout(job: tuple[str, int, int, float]) -> tuple[str, list[dict[str, Any]], bool]:
+    name, seed, image_size, noise = job
+    episode = run_expert_episode(name, seed, image_size=image_size, action_noise=noise)
+    success = episode.result.success
+    frames = [frame | {"success": success} for frame in episode.frames]  # an episode-level flag
+    return name, frames, success
+
+
+def _positive(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value

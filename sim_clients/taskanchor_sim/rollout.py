@@ -1,0 +1,95 @@
+"""Expert rollouts: the frames a demonstration dataset is recorded from.
+
+    episode = run_expert_episode("PutBackBlock", seed=0, action_noise=0.005)
+    episode.frames[t]["action"]   # the expert's clean action at step t (the label)
+    episode.result.success
+
+With `action_noise > 0` the executed action is the expert's plus Gaussian noise (DART): the
+closed-loop expert sees where the noise took the gripper and corrects, and its clean action is
+what is recorded. Noise: `action_noise` metres (standard deviation) on x, y, z and
+`YAW_NOISE_PER_METRE * action_noise` radians on yaw; grip is never perturbed, and neither are
+the steps where the expert holds still on purpose (cue phases, the scan, the final rest), since
+stillness is what those task rules check. The noise stream is seeded from the episode seed, so
+a rollout is reproducible.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from taskanchor_sim.env import TaskEnv
+from taskanchor_sim.experts import make_expert
+from taskanchor_sim.metrics import EpisodeResult
+from taskanchor_sim.tasks import TASKS
+
+YAW_NOISE_PER_METRE = 5.0  # 1 cm of position noise comes with 0.05 rad of yaw noise
+_NOISE_STREAM = 7  # separates the noise generator from the episode's own seed stream
+
+
+@dataclass(frozen=True)
+class ExpertEpisode:
+    """One expert episode: a frame per control step (observation, label, milestone)."""
+
+    frames: list[dict[str, Any]]
+    result: EpisodeResult
+
+
+def make_env(task: str, image_size: int = 96) -> TaskEnv:
+    if task not in TASKS:
+        raise KeyError(f"unknown task {task!r}; known tasks: {', '.join(TASKS)}")
+    return gym.make(TASKS[task].env_id, image_size=image_size).unwrapped
+
+
+def run_expert_episode(
+    task: str,
+    seed: int,
+    image_size: int = 96,
+    action_noise: float = 0.0,
+    *,
+    env: TaskEnv | None = None,
+    hidden: int | None = None,
+) -> ExpertEpisode:
+    """Run the task's expert for one episode and return every frame.
+
+    Each frame is `{"images": {"main", "wrist"}, "state", "action", "milestone",
+    "num_milestones", "coordinate", "success"}`: the observation at step t, the expert's clean
+    action for it, and the labels of that observation (coordinate = milestone / M). Pass `env`
+    (from `make_env`) to reuse one environment across episodes; `hidden` forces the hidden
+    variable.
+    """
+    if action_noise < 0:
+        raise ValueError(f"action_noise must be >= 0, got {action_noise}")
+    env = env or make_env(task, image_size)
+    if env.task.name != task:
+        raise ValueError(f"env is for {env.task.name}, not {task}")
+    options = None if hidden is None else {"hidden": hidden}
+    obs, info = env.reset(seed=seed, options=options)
+    expert = make_expert(env)
+    expert.reset()
+    noise = np.random.default_rng([seed, _NOISE_STREAM])
+    scale = np.array([1.0, 1.0, 1.0, YAW_NOISE_PER_METRE, 0.0]) * action_noise
+
+    frames: list[dict[str, Any]] = []
+    for _ in range(env.task.horizon):
+        action = expert.act()
+        frames.append(
+            {
+                "images": obs["images"],
+                "state": obs["state"],
+                "action": action,
+                "milestone": info["milestone"],
+                "num_milestones": info["num_milestones"],
+                "coordinate": info["milestone"] / info["num_milestones"],
+                "success": info["success"],
+            }
+        )
+        perturb = action_noise > 0 and not expert.holding_still
+        executed = action + scale * noise.standard_normal(5) if perturb else action
+        obs, _, terminated, truncated, info = env.step(executed.astype(np.float32))
+        if terminated or truncated:
+            break
+    return ExpertEpisode(frames, EpisodeResult.from_info(task, seed, len(frames), info))

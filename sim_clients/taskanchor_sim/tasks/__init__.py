@@ -1,0 +1,37 @@
+"""The task suite: one module per task, and the registry of their specs.
+
+`TASKS` maps a task's short name ("PutBackBlock") to its `TaskSpec`; `ENVS` to its environment
+class. Training seeds start at 0, evaluation seeds at `EVAL_SEED_START`.
+"""
+
+from __future__ import annotations
+
+from taskanchor_sim.env import TaskEnv
+from taskanchor_sim.tasks.checkout import CheckoutEnv
+from taskanchor_sim.tasks.cued_matching import CuedMatchingEnv
+from taskanchor_sim.tasks.lift_three_times import LiftThreeTimesEnv
+from taskanchor_sim.tasks.observe_and_pick import ObserveAndPickEnv
+from taskanchor_sim.tasks.put_back_block import PutBackBlockEnv
+from taskanchor_sim.tasks.rearrange_blocks import RearrangeBlocksEnv
+from taskanchor_sim.tasks.spec import TaskSpec
+from taskanchor_sim.tasks.swap_blocks import SwapBlocksEnv
+from taskanchor_sim.tasks.swap_t import SwapTEnv
+
+EVAL_SEED_START = 10_000
+
+ENVS: dict[str, type[TaskEnv]] = {
+    cls.task.name: cls
+    for cls in (
+        PutBackBlockEnv,
+        RearrangeBlocksEnv,
+        SwapBlocksEnv,
+        ObserveAndPickEnv,
+        SwapTEnv,
+        LiftThreeTimesEnv,
+        CuedMatchingEnv,
+        CheckoutEnv,
+    )
+}
+TASKS: dict[str, TaskSpec] = {name: cls.task for name, cls in ENVS.items()}
+
+__all__ = ["ENVS", "EVAL_SEED_START", "TASKS", "TaskSpec"]
