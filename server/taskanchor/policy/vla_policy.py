@@ -25,6 +25,7 @@ from taskanchor.policy.normalization import Normalizer
 from taskanchor.policy.variants import Variant
 
 MEMORY_PATHS = ("serving", "reference")
+RELATIVE_ACTION_DIMS = 4  # x, y, z, yaw relative to the gripper's pose; grip absolute
 
 
 @dataclass(frozen=True)
@@ -52,7 +53,10 @@ class VLAPolicy(nn.Module):
             raise ValueError(f"memory_path must be one of {MEMORY_PATHS}")
         self.backbone = backbone
         self.adapter = adapter
-        self.normalizer = Normalizer(backbone.config.state_dim, backbone.config.action_dim)
+        config = backbone.config
+        self.normalizer = Normalizer(
+            config.state_dim, config.action_dim, config.horizon, RELATIVE_ACTION_DIMS
+        )
         self.variant = variant
         self.metadata = metadata
         self.memory_path = memory_path
@@ -83,7 +87,8 @@ class VLAPolicy(nn.Module):
         intervention study: same observation and instruction, only the coordinate changed)."""
         clock = _Clock(self.device)
         images = self._images(inputs)  # (B, V, H, W, 3)
-        state = self.normalizer.state(self._tensor([i.state for i in inputs]))
+        raw_state = self._tensor([i.state for i in inputs])
+        state = self.normalizer.state(raw_state)
         X = self.backbone.encode_images(images)
         encode_ms = clock.lap()
         step = self.adapter_step(X, [i.memory for i in inputs])
@@ -93,9 +98,8 @@ class VLAPolicy(nn.Module):
             in_prompt = list(prompt_coordinates)
         prompts = self.prompts([i.instruction for i in inputs], in_prompt)
         noise = self._noise([i.noise_seed for i in inputs])
-        actions = self.normalizer.unnormalize_action(
-            self.backbone.sample_actions(step.X, prompts, state, noise)
-        )
+        chunk = self.backbone.sample_actions(step.X, prompts, state, noise)
+        actions = self.normalizer.unnormalize_action(chunk, raw_state)
         head_ms = clock.lap()
         actions_np = actions.float().cpu().numpy()
         timing = {"encode": encode_ms, "adapter": adapter_ms, "action_head": head_ms}

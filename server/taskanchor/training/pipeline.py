@@ -57,9 +57,9 @@ class _Batches:
 
     def targets(self, frames: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
         norm = self.policy.normalizer
-        state = norm.state(torch.from_numpy(self.data.state[frames]))
-        chunk = norm.action(torch.from_numpy(self.data.chunks[frames]))
-        return state, chunk
+        raw_state = torch.from_numpy(self.data.state[frames])
+        chunk = norm.action(torch.from_numpy(self.data.chunks[frames]), raw_state)
+        return norm.state(raw_state), chunk
 
     def prompts(self, frames: np.ndarray, with_coordinate: bool) -> list[str]:
         texts = self.data.instructions_of(frames)
@@ -93,6 +93,8 @@ def train(
     )
     wall["load_data"] = time.perf_counter() - t
     train_ids, val_ids = data.split(config.val_fraction, config.seed)
+    if not len(val_ids):  # nothing held out (--quick): validate on a fixed batch of training data
+        val_ids = train_ids
     log: list[dict[str, float]] = []
 
     t = time.perf_counter()
@@ -144,7 +146,7 @@ def _stage1(
         trained=True,
         description="stage 1: the reactive VLA trained on every task's demonstrations",
     )
-    policy.normalizer.fit(torch.from_numpy(data.state), torch.from_numpy(data.chunks).flatten(0, 1))
+    policy.normalizer.fit(torch.from_numpy(data.state), torch.from_numpy(data.chunks))
     decoder = GridDecoder(backbone_config)
     backbone, batches = policy.backbone.train(), _Batches(data, policy)
     rng, generator = np.random.default_rng(config.seed), torch.Generator().manual_seed(config.seed)

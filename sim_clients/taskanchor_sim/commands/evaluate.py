@@ -3,10 +3,11 @@
 Writes OUT/results.json (per task SR, TSR, CSR, coordinate error, latency, every episode; the
 run's wall time as `run.wall_s`), OUT/videos/*.mp4 for the first `--video-episodes` episodes of
 each task and OUT/plots/*.png (predicted coordinate vs p* over the episode) for every episode.
-The scripted expert on the same seeds is added as a reference row.
+The scripted expert on the same seeds is added as a reference row (unless --no-reference).
 
-Exit status: 0 done, 1 the server could not be reached or an episode failed (one line on
-stderr says which and why), 2 bad arguments, 130 interrupted (nothing is written).
+Exit status: 0 done; 1 the server could not be reached, serves a policy this tool cannot run,
+or an episode failed (one line on stderr says which and why); 2 bad arguments; 130 interrupted
+(Ctrl-C: the workers end their episodes, close their sessions and exit; nothing is written).
 """
 
 from __future__ import annotations
@@ -16,14 +17,15 @@ import os
 import platform
 import sys
 import time
+from contextlib import closing
 from pathlib import Path
 from urllib.parse import urlsplit
 
-from taskanchor_client.errors import PolicyServerError
+from taskanchor_client.errors import PolicyServerError, TransportError
 from taskanchor_client.runtime import ExecutionProtocol
-from taskanchor_client.session import PolicyClient
 from taskanchor_client.types import Metadata
 from taskanchor_sim.evaluation import (
+    EpisodeFailed,
     collect,
     expert_reference,
     plan_jobs,
@@ -31,10 +33,17 @@ from taskanchor_sim.evaluation import (
     write_outputs,
 )
 from taskanchor_sim.evaluation.remote import ServerTarget, run_remote
-from taskanchor_sim.evaluation.runner import EpisodeFailed
 from taskanchor_sim.tasks import TASKS
 
 PROG = "taskanchor-sim eval"
+
+
+class UsageError(Exception):
+    """Arguments that parse one by one but do not go together."""
+
+
+class IncompatibleServer(Exception):
+    """The server's policy is one this tool cannot run (e.g. an unsupported protocol)."""
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -46,7 +55,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         help="e.g. http://127.0.0.1:8000 or grpc://127.0.0.1:50051",
     )
     parser.add_argument(
-        "--task", type=_task, default="all", help=f"'all' (default) or one of {', '.join(TASKS)}"
+        "--task",
+        type=_tasks,
+        default=list(TASKS),
+        dest="tasks",
+        help=f"'all' (default), or tasks separated by commas: {', '.join(TASKS)}",
     )
     parser.add_argument("--episodes", type=_positive, default=10, help="episodes per task")
     parser.add_argument(
@@ -82,23 +95,31 @@ def run(args: argparse.Namespace) -> int:
     """The command; server failures and Ctrl-C end it with one line on stderr, no traceback."""
     try:
         return _evaluate(args)
-    except (PolicyServerError, EpisodeFailed) as error:
+    except TransportError as error:
+        print(f"{PROG}: error: {error}; is `taskanchor serve` running there?", file=sys.stderr)
+        return 1
+    except (PolicyServerError, EpisodeFailed, IncompatibleServer) as error:
         print(f"{PROG}: error: {error}", file=sys.stderr)
         return 1
+    except UsageError as error:
+        print(f"{PROG}: error: {error}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print(f"\n{PROG}: interrupted; nothing written", file=sys.stderr)
         return 130
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-    tasks = list(TASKS) if args.task == "all" else [args.task]
+    tasks = args.tasks
     jobs = plan_jobs(tasks, args.episodes, args.seed_start, args.video_episodes)
     target = ServerTarget(args.server, args.transport, args.api_key, args.encoding)
     metadata = _server_metadata(target, args.ready_timeout)
-    protocol = ExecutionProtocol.from_metadata(metadata)
-    finished, wall_s = collect(
-        run_remote(jobs, target, protocol, args.workers), len(jobs), progress=True
-    )
+    try:
+        protocol = ExecutionProtocol.from_metadata(metadata)
+    except ValueError as error:
+        raise IncompatibleServer(f"{target.url} serves {metadata.model_name}: {error}") from error
+    with closing(run_remote(jobs, target, protocol, args.workers)) as episodes:
+        finished, wall_s = collect(episodes, len(jobs), progress=True)
     outcomes = {task: finished[task] for task in tasks}  # in the suite's order, not finish order
     start = time.perf_counter()
     reference = (
@@ -136,7 +157,10 @@ def _evaluate(args: argparse.Namespace) -> int:
 
 def _server_metadata(target: ServerTarget, ready_timeout_s: float) -> Metadata:
     """The server's metadata once it is ready; `TransportError` if it is not within the time."""
-    client: PolicyClient = target.connect()
+    try:
+        client = target.connect()
+    except ValueError as error:  # e.g. a grpc:// address with --transport http
+        raise UsageError(str(error)) from error
     try:
         if not client.ready():
             print(f"{PROG}: waiting up to {ready_timeout_s:g} s for {target.url}", file=sys.stderr)
@@ -155,12 +179,16 @@ def _server_url(text: str) -> str:
     return text
 
 
-def _task(text: str) -> str:
-    if text != "all" and text not in TASKS:
+def _tasks(text: str) -> list[str]:
+    if text == "all":
+        return list(TASKS)
+    tasks = [name.strip() for name in text.split(",")]
+    unknown = [name for name in tasks if name not in TASKS]
+    if unknown:
         raise argparse.ArgumentTypeError(
-            f"unknown task {text!r}; known tasks: all, {', '.join(TASKS)}"
+            f"unknown task {unknown[0]!r}; known tasks: all, {', '.join(TASKS)}"
         )
-    return text
+    return list(dict.fromkeys(tasks))
 
 
 def _positive(text: str) -> int:

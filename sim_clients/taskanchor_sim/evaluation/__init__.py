@@ -4,6 +4,7 @@ the coordinate's error, videos and coordinate plots; against a server or in-proc
 from taskanchor_sim.evaluation.episode import CallRecord, EpisodeOutcome, run_episode
 from taskanchor_sim.evaluation.results import build_results, mean_over_tasks, results_table
 from taskanchor_sim.evaluation.runner import (
+    EpisodeFailed,
     EvalJob,
     SessionOpener,
     collect,
@@ -15,6 +16,7 @@ from taskanchor_sim.evaluation.runner import (
 
 __all__ = [
     "CallRecord",
+    "EpisodeFailed",
     "EpisodeOutcome",
     "EvalJob",
     "SessionOpener",

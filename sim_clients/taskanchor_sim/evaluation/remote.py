@@ -1,29 +1,34 @@
 """Evaluation against a running server: worker processes, each with its own client and envs.
 
-Ctrl-C: the terminal sends SIGINT to every process of the foreground group, workers included.
-Workers ignore it; the parent alone turns it into `KeyboardInterrupt`, and on its way out
-terminates the pool. A worker takes that SIGTERM as `SystemExit`, so the episode it is in
-unwinds: its session is closed on the server and the process exits without a traceback.
+Stopping (Ctrl-C, or an episode that failed): the terminal sends SIGINT to every process of
+the foreground group, workers included. Workers never act on it (they start with it blocked,
+then ignore it); the parent alone turns it into `KeyboardInterrupt`. The parent then sets a
+shared stop event: a worker's episode ends at its next policy call, its session is closed on
+the server, and episodes not yet begun end before they open one. After a grace period the
+pool is terminated (SIGTERM, which kills a worker at once wherever it is blocked).
 """
 
 from __future__ import annotations
 
 import multiprocessing
 import signal
-import sys
+import time
 from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from dataclasses import dataclass
-from types import FrameType
+from multiprocessing.pool import IMapIterator, Pool
+from multiprocessing.synchronize import Event
 from typing import Any, Literal
 
 from taskanchor_client import connect
+from taskanchor_client.errors import PolicyServerError
 from taskanchor_client.runtime import ExecutionProtocol
 from taskanchor_client.session import PolicyClient
 from taskanchor_sim.evaluation.episode import EpisodeOutcome
 from taskanchor_sim.evaluation.runner import EvalJob, SessionOpener, run_jobs
 
 Transport = Literal["http", "grpc"]
+STOP_GRACE_S = 10.0  # how long stopped workers get to end their episodes and close sessions
 
 
 @dataclass(frozen=True)
@@ -52,31 +57,85 @@ def server_opener(client: PolicyClient) -> SessionOpener:
         session = client.create_session(instruction, seed=seed)
         try:
             yield session
-        finally:
-            session.close()
+        except BaseException:
+            # Best effort: the episode's own error is the one to report, not a failed close.
+            with suppress(PolicyServerError):
+                session.close()
+            raise
+        session.close()
 
     return open_session
 
 
-_worker: dict[str, Any] = {}  # per worker process: its client, protocol and envs
+class Stopped(Exception):
+    """The parent stopped the run: raised in a worker's episode at its next policy call."""
 
 
-def _exit_on_sigterm(signum: int, frame: FrameType | None) -> None:
-    sys.exit(128 + signum)
+class _StoppableSession:
+    """A session whose `act` raises `Stopped` once the stop event is set."""
+
+    def __init__(self, session: Any, stop: Event) -> None:
+        self.session, self.stop = session, stop
+
+    def act(self, observation: Any) -> Any:
+        if self.stop.is_set():
+            raise Stopped
+        return self.session.act(observation)
 
 
-def _init_worker(target: ServerTarget, protocol: ExecutionProtocol) -> None:
-    # Also set here, not only inherited at spawn: the pool starts replacement workers later.
+def _stoppable_opener(client: PolicyClient, stop: Event) -> SessionOpener:
+    opener = server_opener(client)
+
+    @contextmanager
+    def open_session(instruction: str, seed: int) -> Iterator[Any]:
+        if stop.is_set():
+            raise Stopped
+        with opener(instruction, seed) as session:
+            yield _StoppableSession(session, stop)
+
+    return open_session
+
+
+_worker: dict[str, Any] = {}  # per worker process: its client, protocol, envs, stop event
+
+
+def _init_worker(target: ServerTarget, protocol: ExecutionProtocol, stop: Event) -> None:
+    # Started with SIGINT blocked (`_sigint_held`); ignoring it also drops one already pending.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, _exit_on_sigterm)
-    _worker["client"] = target.connect()
-    _worker["protocol"] = protocol
-    _worker["envs"] = {}
+    _worker.update(client=target.connect(), protocol=protocol, envs={}, stop=stop)
+
+
+@contextmanager
+def _sigint_held() -> Iterator[None]:
+    """SIGINT blocked in this thread for the block, so a Ctrl-C meanwhile is raised on leaving
+    it (or at once, if another thread takes it), never lost. Processes spawned meanwhile inherit
+    the block: a Ctrl-C during their start-up imports prints no traceback from them."""
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
 
 
 def _run_one(job: EvalJob) -> tuple[EvalJob, EpisodeOutcome]:
-    opener = server_opener(_worker["client"])
+    opener = _stoppable_opener(_worker["client"], _worker["stop"])
     return next(run_jobs([job], opener, _worker["protocol"], envs=_worker["envs"]))
+
+
+def _stop(pool: Pool, stop: Event, finished: IMapIterator | None) -> None:
+    """Stop the workers' episodes, give them `STOP_GRACE_S` to close their sessions (what they
+    return now is dropped; a second Ctrl-C ends the wait), then terminate the pool."""
+    stop.set()
+    deadline = time.monotonic() + STOP_GRACE_S
+    with suppress(KeyboardInterrupt):
+        while finished is not None and (left := deadline - time.monotonic()) > 0:
+            try:
+                finished.next(timeout=left)
+            except (StopIteration, multiprocessing.TimeoutError):
+                break
+            except Exception:  # `Stopped`, or the errors of a run being stopped: expected now
+                continue
+    pool.terminate()
 
 
 def run_remote(
@@ -84,7 +143,8 @@ def run_remote(
 ) -> Iterator[tuple[EvalJob, EpisodeOutcome]]:
     """Episodes in `workers` processes (one process runs them in this one), in completion order.
 
-    A failed episode raises `EpisodeFailed` here; the other workers are then stopped.
+    A failed episode raises `EpisodeFailed` here. Close the iterator (or let an exception end
+    the loop over it) to stop the run: the workers are stopped as the module docstring says.
     """
     workers = min(workers, len(jobs))
     if workers <= 1:
@@ -95,19 +155,21 @@ def run_remote(
             client.close()
         return
     context = multiprocessing.get_context("spawn")
-    # Spawned with SIGINT ignored (a disposition a new interpreter keeps), so that a Ctrl-C
-    # during a worker's start-up imports does not print a traceback from it either.
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    stop = context.Event()
+    pool: Pool | None = None
+    finished: IMapIterator | None = None
+    initargs = (target, protocol, stop)
     try:
-        pool = context.Pool(workers, initializer=_init_worker, initargs=(target, protocol))
-    finally:
-        signal.signal(signal.SIGINT, previous)
-    try:
-        yield from pool.imap_unordered(_run_one, jobs)
+        with _sigint_held():
+            pool = context.Pool(workers, initializer=_init_worker, initargs=initargs)
+            finished = pool.imap_unordered(_run_one, jobs)
+        yield from finished
     except BaseException:
-        pool.terminate()
+        if pool is not None:
+            _stop(pool, stop, finished)
         raise
     else:
         pool.close()
     finally:
-        pool.join()
+        if pool is not None:
+            pool.join()

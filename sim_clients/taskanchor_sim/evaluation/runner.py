@@ -1,6 +1,6 @@
 """Evaluation runs: many (task, seed) episodes against one policy, then results, videos, plots.
 
-`evaluate` takes a `SessionOpener`: a callable that opens a policy session for a task's
+`run_jobs` takes a `SessionOpener`: a callable that opens a policy session for a task's
 instruction and a seed. A remote server (`remote.py`) and an in-process policy (the server
 package's `taskanchor evaluate`) both provide one, so both are evaluated by the same code.
 """
@@ -37,7 +37,8 @@ class EvalJob:
 
 
 class EpisodeFailed(Exception):
-    """A policy call of an episode failed after the client's retries: which episode, and why.
+    """A call to the policy server failed in an episode (after the client's retries): which
+    episode, and the server's or the transport's message.
 
     Built from plain values so that it crosses from a worker process to the parent (pickling
     an exception calls its class with `args`).

@@ -26,12 +26,13 @@ def test_quick_training_lowers_the_loss_and_writes_a_loadable_checkpoint(demos, 
     ]
     subprocess.run(command, check=True, capture_output=True, text=True, timeout=300)
     log = [json.loads(line) for line in (out / "train_log.jsonl").read_text().splitlines()]
+    # val_*: a fixed batch with fixed noise, so first and last row compare the model alone
     for stage in ("stage1", "stage2-taskanchor"):
         rows = _rows(log, stage)
         assert len(rows) >= 3
-        assert rows[-1]["action_loss"] < rows[0]["action_loss"], stage
+        assert rows[-1]["val_action_loss"] < rows[0]["val_action_loss"], stage
     stage2 = _rows(log, "stage2-taskanchor")
-    assert stage2[-1]["coord_loss"] < stage2[0]["coord_loss"]
+    assert stage2[-1]["val_coord_loss"] < stage2[0]["val_coord_loss"]
 
     policy = load_checkpoint(out)
     assert policy.metadata.trained and policy.metadata.variant == "taskanchor"
