@@ -4,10 +4,10 @@ evaluation: same seeds and sampling noise, the same actions within float32 toler
 import numpy as np
 import pytest
 import torch
-from taskanchor_client.runtime import ExecutionProtocol
 
 from taskanchor.evaluation import InProcessSession
 from taskanchor.policy import load_policy
+from taskanchor_client.runtime import ExecutionProtocol
 from taskanchor_sim.evaluation import run_episode
 from taskanchor_sim.tasks import TASKS
 
@@ -26,7 +26,9 @@ class Recording(InProcessSession):
 def episode(memory_path: str, task: str, seed: int):
     policy = load_policy("default", memory_path=memory_path)
     meta = policy.metadata
-    protocol = ExecutionProtocol(meta.prediction_horizon, meta.execution_horizon, meta.replanning_horizon)
+    protocol = ExecutionProtocol(
+        meta.prediction_horizon, meta.execution_horizon, meta.replanning_horizon
+    )
     session = Recording(policy, TASKS[task].instruction, seed)
     return run_episode(task, seed, session, protocol), session.replies
 
