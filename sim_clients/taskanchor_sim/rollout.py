@@ -11,6 +11,8 @@ what is recorded. Noise: `action_noise` metres (standard deviation) on x, y, z a
 the steps where the expert holds still on purpose (cue phases, the scan, the final rest), since
 stillness is what those task rules check. The noise stream is seeded from the episode seed, so
 a rollout is reproducible.
+
+`run_present_only_episode` runs the present-only expert (no memory) the same way, noise-free.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ import gymnasium as gym
 import numpy as np
 
 from taskanchor_sim.env import TaskEnv
-from taskanchor_sim.experts import make_expert
+from taskanchor_sim.experts import make_expert, make_present_only_expert
 from taskanchor_sim.metrics import EpisodeResult
 from taskanchor_sim.tasks import TASKS
 
@@ -90,6 +92,44 @@ def run_expert_episode(
         perturb = action_noise > 0 and not expert.holding_still
         executed = action + scale * noise.standard_normal(5) if perturb else action
         obs, _, terminated, truncated, info = env.step(executed.astype(np.float32))
+        if terminated or truncated:
+            break
+    return ExpertEpisode(frames, EpisodeResult.from_info(task, seed, len(frames), info))
+
+
+def run_present_only_episode(
+    task: str,
+    seed: int,
+    image_size: int = 96,
+    *,
+    env: TaskEnv | None = None,
+    hidden: int | None = None,
+) -> ExpertEpisode:
+    """Run the task's present-only expert (no memory, draws seeded by `seed`) for one episode.
+
+    The frames and the result are those of `run_expert_episode`, without action noise.
+    """
+    env = env or make_env(task, image_size)
+    if env.task.name != task:
+        raise ValueError(f"env is for {env.task.name}, not {task}")
+    options = None if hidden is None else {"hidden": hidden}
+    obs, info = env.reset(seed=seed, options=options)
+    expert = make_present_only_expert(env, seed)
+    frames: list[dict[str, Any]] = []
+    for _ in range(env.task.horizon):
+        action = expert.act()
+        frames.append(
+            {
+                "images": obs["images"],
+                "state": obs["state"],
+                "action": action,
+                "milestone": info["milestone"],
+                "num_milestones": info["num_milestones"],
+                "coordinate": info["milestone"] / info["num_milestones"],
+                "success": info["success"],
+            }
+        )
+        obs, _, terminated, truncated, info = env.step(action)
         if terminated or truncated:
             break
     return ExpertEpisode(frames, EpisodeResult.from_info(task, seed, len(frames), info))

@@ -22,7 +22,7 @@ from taskanchor_sim.experts import make_expert, make_present_only_expert
 from taskanchor_sim.metrics import Aggregate
 from taskanchor_sim.references import present_only_reference
 from taskanchor_sim.rollout import make_env, run_present_only_episode
-from taskanchor_sim.tasks import TASKS
+from taskanchor_sim.tasks import EVAL_SEED_START, TASKS
 
 IMAGE_SIZE = 16  # nothing here looks at the images; small ones render fastest
 # Two presents that look identical can differ in the simulator by float noise (a block's yaw
@@ -92,8 +92,10 @@ def _take_over(env, seed: int) -> tuple[list[np.ndarray], bool]:
     ALIASED_MOMENTS,
     ids=[f"{m[0]}-{m[1][1]}-vs-{m[2][1]}" for m in ALIASED_MOMENTS],
 )
-def test_two_histories_into_one_aliased_moment_get_the_same_actions(task, history_a, history_b):
-    seed = 3
+@pytest.mark.parametrize("seed", [3, EVAL_SEED_START])
+def test_two_histories_into_one_aliased_moment_get_the_same_actions(
+    task, history_a, history_b, seed
+):
     runs = [
         _take_over(_expert_to(task, seed, *history), seed) for history in (history_a, history_b)
     ]

@@ -4,6 +4,8 @@ expert = make_expert(env)   # env from gymnasium.make(...) or a TaskEnv
 obs, info = env.reset(seed=0)
 expert.reset()
 action = expert.act()
+
+`make_present_only_expert(env, seed)` gives the same skills without memory (`present_only.py`).
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from taskanchor_sim.experts.checkout import CheckoutExpert
 from taskanchor_sim.experts.cued_matching import CuedMatchingExpert
 from taskanchor_sim.experts.lift_three_times import LiftThreeTimesExpert
 from taskanchor_sim.experts.observe_and_pick import ObserveAndPickExpert
+from taskanchor_sim.experts.present_only import PresentOnlyExpert, make_present_only_expert
 from taskanchor_sim.experts.program import ScriptedExpert
 from taskanchor_sim.experts.put_back_block import PutBackBlockExpert
 from taskanchor_sim.experts.rearrange_blocks import RearrangeBlocksExpert
@@ -41,4 +44,10 @@ def make_expert(env: gym.Env) -> ScriptedExpert:
     return EXPERTS[task_env.task.name](task_env)
 
 
-__all__ = ["EXPERTS", "ScriptedExpert", "make_expert"]
+__all__ = [
+    "EXPERTS",
+    "PresentOnlyExpert",
+    "ScriptedExpert",
+    "make_expert",
+    "make_present_only_expert",
+]

@@ -191,7 +191,7 @@ class ScriptedExpert:
         segment = self._current()
         if isinstance(segment, Move):
             target = np.asarray(segment.to(self.env), dtype=float)
-            pose, arrived = _step_towards(self.env.gripper.pose, target)
+            pose, arrived = step_towards(self.env.gripper.pose, target)
             segment.commanded_arrival = segment.commanded_arrival or arrived
             self._grip = segment.grip
             if arrived:
@@ -204,7 +204,7 @@ class ScriptedExpert:
             self._grip = OPEN
         elif isinstance(segment, Wait):
             self._grip = segment.grip
-        pose, _ = _step_towards(self.env.gripper.pose, self._hold)
+        pose, _ = step_towards(self.env.gripper.pose, self._hold)
         return _action(pose, self._grip)
 
     def _current(self) -> Segment | None:
@@ -264,7 +264,7 @@ def _reached(pose: np.ndarray, target: np.ndarray) -> bool:
     )
 
 
-def _step_towards(pose: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, bool]:
+def step_towards(pose: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, bool]:
     """One constant-speed step along the straight line to `target`; True if it lands on it."""
     delta = target - pose
     distance = float(np.linalg.norm(delta[:3]))
