@@ -47,3 +47,30 @@ proto: $(DEV_STAMP)
 
 clean:
 	rm -rf $(VENV)
+
+# ---- reproducing the shipped default policy and the suite results (benchmarks/results/) ----
+DEMOS ?= data/demos
+RUNS ?= runs
+EVAL_EPISODES ?= 50
+
+.PHONY: demos default-policy suite
+
+demos: $(DEV_STAMP)
+	$(BIN)/taskanchor-sim record --task all --episodes 150 --seed-start 0 --out $(DEMOS) --workers 2
+
+# Stage 1 + stage 2 of the TaskAnchor variant, then installed as the server's default.
+default-policy: $(DEV_STAMP)
+	$(BIN)/taskanchor train --data $(DEMOS) --variant taskanchor --out $(RUNS)/taskanchor
+	cp $(RUNS)/taskanchor/config.json $(RUNS)/taskanchor/model.safetensors server/taskanchor/policies/default/
+
+# The baseline and the ablations from the same stage-1 VLA, then every variant on the eval seeds.
+suite: $(DEV_STAMP)
+	for v in reactive coord-only visual-only; do \
+		$(BIN)/taskanchor train --data $(DEMOS) --variant $$v --out $(RUNS)/$$v \
+			--pretrained $(RUNS)/taskanchor/stage1 || exit 1; \
+	done
+	for v in taskanchor reactive coord-only visual-only; do \
+		$(BIN)/taskanchor evaluate --checkpoint $(RUNS)/$$v --episodes $(EVAL_EPISODES) \
+			--seed-start 10000 --json $(RUNS)/eval/$$v.json || exit 1; \
+	done
+	$(BIN)/taskanchor-bench suite --results $(RUNS)/eval --out benchmarks/results

@@ -41,7 +41,9 @@ def test_eval_writes_results_videos_and_plots(policy_server, run_sim, tmp_path, 
             assert episode["policy_calls"] == -(-episode["steps"] // execution) >= 1
             assert episode["mean_latency_ms"] > 0
     assert results["mean"]["episodes"] == len(TASKS) * EPISODES
-    assert set(results["reference"]["expert"]["tasks"]) == set(TASKS)
+    for name in ("expert", "no-memory"):  # the two local reference rows, on the same seeds
+        assert set(results["reference"][name]["tasks"]) == set(TASKS)
+        assert results["reference"][name]["mean"]["episodes"] == len(TASKS) * EPISODES
     run = results["run"]
     assert run["transport"] == transport and run["workers"] == workers
     assert run["seed_start"] == SEED_START and run["episodes_per_task"] == EPISODES

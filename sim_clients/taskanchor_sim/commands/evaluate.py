@@ -3,7 +3,9 @@
 Writes OUT/results.json (per task SR, TSR, CSR, coordinate error, latency, every episode; the
 run's wall time as `run.wall_s`), OUT/videos/*.mp4 for the first `--video-episodes` episodes of
 each task and OUT/plots/*.png (predicted coordinate vs p* over the episode) for every episode.
-The scripted expert on the same seeds is added as a reference row (unless --no-reference).
+Two reference rows run locally on the same seeds (unless --no-reference): the scripted expert
+(closed-loop on the simulator state) and the present-only expert, the best policy without
+memory (`taskanchor_sim.experts.present_only`), which measures each task's chance level.
 
 Exit status: 0 done; 1 the server could not be reached, serves a policy this tool cannot run,
 or an episode failed (one line on stderr says which and why); 2 bad arguments; 130 interrupted
@@ -33,6 +35,7 @@ from taskanchor_sim.evaluation import (
     write_outputs,
 )
 from taskanchor_sim.evaluation.remote import ServerTarget, run_remote
+from taskanchor_sim.references import present_only_reference
 from taskanchor_sim.tasks import TASKS
 
 PROG = "taskanchor-sim eval"
@@ -84,7 +87,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         default=30.0,
         help="seconds to wait for the server to be reachable and ready (default 30)",
     )
-    parser.add_argument("--no-reference", action="store_true", help="skip the expert reference row")
+    parser.add_argument(
+        "--no-reference", action="store_true", help="skip the expert and no-memory reference rows"
+    )
     parser.add_argument(
         "--no-plots", action="store_true", help="skip the per-episode coordinate plots"
     )
@@ -122,11 +127,10 @@ def _evaluate(args: argparse.Namespace) -> int:
         finished, wall_s = collect(episodes, len(jobs), progress=True)
     outcomes = {task: finished[task] for task in tasks}  # in the suite's order, not finish order
     start = time.perf_counter()
-    reference = (
-        {}
-        if args.no_reference
-        else {"expert": expert_reference(tasks, args.episodes, args.seed_start)}
-    )
+    reference = {}
+    if not args.no_reference:
+        reference["expert"] = expert_reference(tasks, args.episodes, args.seed_start)
+        reference["no-memory"] = present_only_reference(tasks, args.episodes, args.seed_start)
     run_info = {
         "server": args.server,
         "transport": target.resolved_transport,
