@@ -34,8 +34,12 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--action-noise",
         type=float,
-        default=0.01,
-        help="DART noise on the executed action in metres (the label stays the clean action)",
+        default=0.0,
+        help=(
+            "DART noise on the executed action in metres (the label stays the clean action). "
+            "Off by default: a chunk's later labels react to the noise of the steps before "
+            "them, so chunk-predicting policies learn to replay that noise open-loop"
+        ),
     )
     parser.add_argument("--workers", type=_positive, default=1, help="parallel simulator processes")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing dataset")

@@ -1,0 +1,38 @@
+import pytest
+import torch
+
+from taskanchor.backbone import BackboneConfig
+from taskanchor.backbone.action_head import FlowMatchingHead
+
+
+@pytest.mark.parametrize("target", ["sample", "velocity"])
+def test_an_exact_network_integrates_from_noise_to_the_chunk(target):
+    """With the network's output exact for a fixed chunk a, the Euler sampler lands on a."""
+    torch.manual_seed(0)
+    head = FlowMatchingHead(BackboneConfig(flow_target=target, flow_steps=7))
+    chunk, noise = torch.randn(3, 20, 5), torch.randn(3, 20, 5)
+    if target == "sample":
+        head.network = lambda x, tau, c, m: chunk
+    else:
+        head.network = lambda x, tau, c, m: chunk - noise  # the rectified flow's velocity
+    out = head.sample(
+        noise, context=torch.zeros(3, 1, 128), context_mask=torch.ones(3, 1, dtype=bool)
+    )
+    torch.testing.assert_close(out, chunk, atol=1e-5, rtol=1e-5)
+
+
+def test_the_loss_regresses_the_configured_target():
+    torch.manual_seed(1)
+    chunk = torch.randn(4, 20, 5)
+    context, mask = torch.zeros(4, 1, 128), torch.ones(4, 1, dtype=bool)
+    head = FlowMatchingHead(BackboneConfig(flow_target="sample"))
+    head.network = lambda x, tau, c, m: chunk
+    assert head.loss(chunk, context, mask) == 0
+    head = FlowMatchingHead(BackboneConfig(flow_target="velocity"))
+    head.network = lambda x, tau, c, m: chunk
+    assert head.loss(chunk, context, mask) > 0.5  # the velocity target is a - e, not a
+
+
+def test_unknown_flow_targets_are_refused():
+    with pytest.raises(ValueError, match="flow_target"):
+        BackboneConfig(flow_target="epsilon")
