@@ -1,8 +1,13 @@
 """The flow-matching action-chunk head (the native action loss of pi0.5 and X-VLA).
 
-Training: with noise e ~ N(0, I) and tau ~ U(0, 1), x_tau = (1 - tau) e + tau a and the head
-regresses the velocity a - e. Sampling: integrate dx/dtau = v(x, tau) from x_0 = e with
-`flow_steps` Euler steps.
+The probability path is the rectified flow: with noise e ~ N(0, I) and tau ~ U(0, 1),
+x_tau = (1 - tau) e + tau a, whose velocity is a - e. Sampling integrates
+dx/dtau = v(x, tau) from x_0 = e with `flow_steps` Euler steps.
+
+The network can be read two ways (`flow_target`): as the velocity itself ("velocity", pi0's
+choice), or as the clean chunk a^ ("sample"), from which v = (a^ - x_tau) / (1 - tau). Both
+define the same flow; "sample" regresses one fixed target at every tau and learns markedly
+faster from a few demonstrations on a CPU budget, so the small VLA uses it.
 """
 
 from __future__ import annotations
@@ -44,7 +49,16 @@ class FlowMatchingHead(nn.Module):
     def velocity(
         self, x: torch.Tensor, tau: torch.Tensor, context: torch.Tensor, context_mask: torch.Tensor
     ) -> torch.Tensor:
-        """x: (B, H, A) noisy chunk   tau: (B,)   context: (B, N, d)  ->  velocity (B, H, A)"""
+        """x: (B, H, A) noisy chunk   tau: (B,) in [0, 1)   context: (B, N, d)  ->  (B, H, A)"""
+        output = self.network(x, tau, context, context_mask)
+        if self.config.flow_target == "velocity":
+            return output
+        return (output - x) / (1 - tau)[:, None, None]
+
+    def network(
+        self, x: torch.Tensor, tau: torch.Tensor, context: torch.Tensor, context_mask: torch.Tensor
+    ) -> torch.Tensor:
+        """The network: the velocity or the clean chunk, per `flow_target`."""
         t = self.time_mlp(time_embedding(tau, self.position.shape[-1]))[:, None]
         h = self.action_proj(x) + self.position + t
         for layer in self.layers:
@@ -62,7 +76,9 @@ class FlowMatchingHead(nn.Module):
         noise = torch.randn(actions.shape, generator=generator, device=actions.device)
         tau = torch.rand(actions.shape[0], generator=generator, device=actions.device)
         x = (1 - tau[:, None, None]) * noise + tau[:, None, None] * actions
-        return F.mse_loss(self.velocity(x, tau, context, context_mask), actions - noise)
+        output = self.network(x, tau, context, context_mask)
+        target = actions if self.config.flow_target == "sample" else actions - noise
+        return F.mse_loss(output, target)
 
     def sample(
         self, noise: torch.Tensor, context: torch.Tensor, context_mask: torch.Tensor

@@ -32,6 +32,7 @@ class BackboneConfig:
     max_text_len: int = 128  # prompt tokens (unknown words are spelled out byte by byte)
     vocabulary: tuple[str, ...] = ()  # words of the tokenizer beyond tags and digits
     flow_steps: int = 10  # Euler steps of the flow-matching sampler
+    flow_target: str = "sample"  # what the head's network outputs: "sample" (a^) or "velocity"
     dropout: float = 0.0
 
     def __post_init__(self) -> None:
@@ -49,6 +50,7 @@ class BackboneConfig:
             self.state_dim >= 1 and self.action_dim >= 1, "state_dim and action_dim must be >= 1"
         )
         _require(0.0 <= self.dropout < 1.0, "dropout must be in [0, 1)")
+        _require(self.flow_target in ("sample", "velocity"), "flow_target: sample or velocity")
 
     @property
     def reduction(self) -> int:
