@@ -14,12 +14,12 @@ def _require(condition: bool, message: str) -> None:
 
 @dataclass(frozen=True)
 class TrainConfig:
-    stage1_steps: int = 3000  # reactive pre-training: encoder + fusion + action head
-    stage2_steps: int = 3000  # post-training on frozen visual features (every variant)
-    adapter_warmup_steps: int = 600  # first stage-2 updates train only the adapter
+    stage1_steps: int = 2000  # reactive pre-training: encoder + fusion + action head
+    stage2_steps: int = 1000  # post-training on frozen visual features (every variant)
+    adapter_warmup_steps: int = 200  # first stage-2 updates train only the adapter
     batch_size: int = 64  # samples per update (stage 2: episodes x queries)
     queries_per_episode: int = 8  # stage 2: replanning steps supervised per sampled episode
-    lr: float = 3e-4
+    lr: float = 1e-3
     weight_decay: float = 0.01
     betas: tuple[float, float] = (0.9, 0.95)
     grad_clip: float = 1.0

@@ -1,0 +1,227 @@
+"""`taskanchor-bench intervention`: is the coordinate in the prompt causally used?
+
+The paper's appendix intervention: same observation, same instruction, same memory, only the
+coordinate in the prompt changed - to the previous or the next milestone's value. At each
+decision point (a replanning call of an in-process evaluation episode) we compare:
+
+    d_noise  distance between two chunks at the served coordinate with different sampling noise
+    d_prev, d_next  distance between the served chunk and the chunk with the coordinate set to
+             (m - 1) / M, resp. (m + 1) / M (same noise), m the true milestone there
+    toward   the chunk with (m + 1) / M is closer than the served chunk to the chunk the policy
+             actually produced at the first decision point of milestone m + 1 in that episode
+
+Distances: mean over the executed actions (the first `execution` of the chunk) of the L2 norm
+of the position part (x, y, z, in metres). The coordinate is causally used when d_prev and
+d_next are well above d_noise.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from taskanchor.evaluation import InProcessSession
+from taskanchor.policy import Policy, PolicyInput, load_policy
+from taskanchor.serving.service import step_noise_seed
+from taskanchor_client.runtime import ExecutionProtocol
+from taskanchor_client.types import ActResult
+from taskanchor_sim.evaluation import run_episode
+from taskanchor_sim.rollout import make_env
+from taskanchor_sim.tasks import TASKS
+
+
+@dataclass(frozen=True)
+class Site:
+    """Where a decision was taken, and the coordinate the policy predicted there."""
+
+    task: str
+    seed: int
+    step: int
+    milestone: int
+    num_milestones: int
+    predicted: float
+
+
+@dataclass(frozen=True)
+class DecisionPoint(Site):
+    request: Any = None  # the PolicyInput of the call, memory as it was before it
+
+
+@dataclass(frozen=True)
+class Row(Site):
+    d_noise: float = 0.0
+    d_prev: float | None = None
+    d_next: float | None = None
+    toward: bool | None = None
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser("intervention", help="coordinate intervention study")
+    parser.add_argument("--checkpoint", default="default", help="checkpoint folder or 'default'")
+    parser.add_argument("--episodes-per-task", type=int, default=3)
+    parser.add_argument("--seed-start", type=int, default=10_000)
+    parser.add_argument("--out", type=Path, default=Path("benchmarks/results"))
+    parser.add_argument("--threads", type=int, default=None)
+    parser.set_defaults(func=run)
+
+
+class RecordingSession(InProcessSession):
+    """An in-process session that keeps every call's request, memory as it was before the call."""
+
+    def __init__(self, policy: Policy, instruction: str, seed: int) -> None:
+        super().__init__(policy, instruction, seed)
+        self.requests: list[PolicyInput] = []
+
+    def act(self, observation: Mapping[str, Any]) -> ActResult:
+        self.requests.append(
+            PolicyInput(
+                images=observation["images"],
+                state=np.asarray(observation["state"], np.float32),
+                instruction=self.instruction,
+                memory=self.memory,
+                noise_seed=step_noise_seed(self.seed, self.next_step),
+            )
+        )
+        return super().act(observation)
+
+
+def _recorded_episodes(
+    policy: Policy, tasks: list[str], episodes: int, seed_start: int
+) -> list[list[DecisionPoint]]:
+    """Run in-process episodes; keep every call's request (memory before the call) and labels."""
+    meta = policy.metadata
+    protocol = ExecutionProtocol(
+        meta.prediction_horizon, meta.execution_horizon, meta.replanning_horizon
+    )
+    recorded = []
+    for task in tasks:
+        env = make_env(task)
+        m_total = TASKS[task].num_milestones
+        for seed in range(seed_start, seed_start + episodes):
+            session = RecordingSession(policy, TASKS[task].instruction, seed)
+            outcome = run_episode(task, seed, session, protocol, env=env)
+            calls = zip(outcome.calls, session.requests, strict=True)
+            recorded.append(
+                [
+                    DecisionPoint(
+                        task, seed, i, round(c.target * m_total), m_total, c.coordinate, request=r
+                    )
+                    for i, (c, r) in enumerate(calls)
+                ]
+            )
+        env.close()
+    return recorded
+
+
+def _distance(a: np.ndarray, b: np.ndarray, execution: int) -> float:
+    return float(np.linalg.norm(a[:execution, :3] - b[:execution, :3], axis=-1).mean())
+
+
+def _chunk(policy, point: DecisionPoint, coordinate: float | None = None, noise_flip: int = 0):
+    """The point's chunk, with the prompt's coordinate and the noise seed optionally changed."""
+    request = dataclasses.replace(point.request, noise_seed=point.request.noise_seed ^ noise_flip)
+    override = None if coordinate is None else [coordinate]
+    return policy.act_batch([request], prompt_coordinates=override)[0].actions
+
+
+def _study_episode(policy, points: list[DecisionPoint]) -> list[Row]:
+    execution = policy.metadata.execution_horizon
+    served = [_chunk(policy, p) for p in points]
+    first_of: dict[int, np.ndarray] = {}
+    for p, chunk in zip(points, served, strict=True):
+        first_of.setdefault(p.milestone, chunk)
+    rows = []
+    for p, base in zip(points, served, strict=True):
+        m, big_m = p.milestone, p.num_milestones
+        d_noise = _distance(base, _chunk(policy, p, noise_flip=1), execution)
+        prev = _chunk(policy, p, (m - 1) / big_m) if m > 0 else None
+        nxt = _chunk(policy, p, (m + 1) / big_m) if m < big_m - 1 else None
+        toward = None
+        if nxt is not None and (m + 1) in first_of:
+            target = first_of[m + 1]
+            toward = _distance(nxt, target, execution) < _distance(base, target, execution)
+        d_prev = None if prev is None else _distance(base, prev, execution)
+        d_next = None if nxt is None else _distance(base, nxt, execution)
+        site = {f.name: getattr(p, f.name) for f in dataclasses.fields(Site)}
+        rows.append(Row(**site, d_noise=d_noise, d_prev=d_prev, d_next=d_next, toward=toward))
+    return rows
+
+
+def summarize(rows: list[Row]) -> dict[str, Any]:
+    d_noise = np.array([r.d_noise for r in rows])
+    d_int = np.array([d for r in rows for d in (r.d_prev, r.d_next) if d is not None])
+    noise_of_int = np.array(
+        [r.d_noise for r in rows for d in (r.d_prev, r.d_next) if d is not None]
+    )
+    toward = [r.toward for r in rows if r.toward is not None]
+    return {
+        "decision_points": len(rows),
+        "interventions": len(d_int),
+        "d_noise_median_m": float(np.median(d_noise)),
+        "d_intervention_median_m": float(np.median(d_int)),
+        "median_ratio": float(np.median(d_int / np.maximum(noise_of_int, 1e-9))),
+        "fraction_above_noise": float(np.mean(d_int > noise_of_int)),
+        "toward_next_stage_fraction": float(np.mean(toward)) if toward else None,
+        "toward_cases": len(toward),
+    }
+
+
+def plot(rows: list[Row], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 4.5), dpi=110)
+    for key, label in (
+        ("d_prev", "coordinate -> previous milestone"),
+        ("d_next", "coordinate -> next milestone"),
+    ):
+        pairs = [(r.d_noise, getattr(r, key)) for r in rows if getattr(r, key) is not None]
+        ax.scatter(*zip(*pairs, strict=True), s=8, alpha=0.6, label=label)
+    limits = [1e-4, 1.0]
+    ax.plot(limits, limits, "k--", linewidth=1, label="equal to sampling noise")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlim(limits)
+    ax.set_ylim(limits)
+    ax.set_xlabel("sampling-noise distance (m)")
+    ax.set_ylabel("intervention distance (m)")
+    ax.set_title("Changing only the coordinate in the prompt", fontsize=10)
+    ax.legend(fontsize=7, loc="upper left")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    policy = load_policy(args.checkpoint)
+    if not policy.variant.uses_coordinate:
+        raise SystemExit(f"the {policy.variant.value} variant has no coordinate in its prompt")
+    start = time.perf_counter()
+    rows: list[Row] = []
+    for points in _recorded_episodes(policy, list(TASKS), args.episodes_per_task, args.seed_start):
+        rows += _study_episode(policy, points)
+    summary = summarize(rows) | {
+        "wall_s": time.perf_counter() - start,
+        "checkpoint": str(args.checkpoint),
+    }
+    summary["command"] = getattr(args, "command_line", "taskanchor-bench intervention")
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "intervention.json").write_text(
+        json.dumps({"summary": summary, "rows": [asdict(r) for r in rows]}, indent=2) + "\n"
+    )
+    plot(rows, args.out / "intervention.png")
+    print(json.dumps(summary, indent=2))
+    return 0

@@ -1,0 +1,3 @@
+from taskanchor_bench.latency.command import main
+
+raise SystemExit(main())

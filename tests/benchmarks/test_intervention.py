@@ -1,0 +1,35 @@
+"""The coordinate intervention study: decision points of real episodes, distances, summary."""
+
+from __future__ import annotations
+
+import math
+
+from taskanchor.policy.checkpoint import random_default_policy
+from taskanchor_bench.intervention import Row, _recorded_episodes, _study_episode, summarize
+
+
+def test_each_decision_point_gets_noise_and_intervention_distances():
+    policy = random_default_policy()
+    (points,) = _recorded_episodes(policy, ["LiftThreeTimes"], episodes=1, seed_start=10000)
+    assert len(points) > 3 and all(p.request is not None for p in points)
+    rows = _study_episode(policy, points)
+    assert len(rows) == len(points)
+    for row in rows:
+        assert row.d_noise > 0  # two noise seeds give two different chunks
+        assert (row.d_prev is None) == (row.milestone == 0)
+        assert (row.d_next is None) == (row.milestone == row.num_milestones - 1)
+    summary = summarize(rows)
+    assert summary["decision_points"] == len(rows)
+    assert math.isfinite(summary["median_ratio"])
+
+
+def test_summary_counts_interventions_above_the_noise():
+    site = dict(task="T", seed=0, step=0, milestone=1, num_milestones=3, predicted=0.3)
+    rows = [
+        Row(**site, d_noise=0.01, d_prev=0.05, d_next=0.001, toward=True),
+        Row(**site, d_noise=0.01, d_prev=0.02, d_next=0.03, toward=False),
+    ]
+    summary = summarize(rows)
+    assert summary["interventions"] == 4
+    assert summary["fraction_above_noise"] == 0.75
+    assert summary["toward_next_stage_fraction"] == 0.5
