@@ -61,7 +61,7 @@ demos: $(DEV_STAMP)
 # Stage 1 + stage 2 of the TaskAnchor variant, then installed as the server's default.
 default-policy: $(DEV_STAMP)
 	$(BIN)/taskanchor train --data $(DEMOS) --variant taskanchor --out $(RUNS)/taskanchor
-	cp $(RUNS)/taskanchor/config.json $(RUNS)/taskanchor/model.safetensors server/taskanchor/policies/default/
+	install -m 644 $(RUNS)/taskanchor/config.json $(RUNS)/taskanchor/model.safetensors server/taskanchor/policies/default/
 
 # The baseline and the ablations from the same stage-1 VLA, then every variant on the eval seeds.
 suite: $(DEV_STAMP)
@@ -73,4 +73,9 @@ suite: $(DEV_STAMP)
 		$(BIN)/taskanchor evaluate --checkpoint $(RUNS)/$$v --episodes $(EVAL_EPISODES) \
 			--seed-start 10000 --json $(RUNS)/eval/$$v.json || exit 1; \
 	done
-	$(BIN)/taskanchor-bench suite --results $(RUNS)/eval --out benchmarks/results
+	$(BIN)/taskanchor-bench suite --results $(RUNS)/eval --out benchmarks/results \
+		--notes benchmarks/results/suite-notes.md
+	for d in expert policy; do \
+		$(BIN)/taskanchor-bench intervention --checkpoint default --episodes-per-task 2 \
+			--driver $$d --out benchmarks/results || exit 1; \
+	done

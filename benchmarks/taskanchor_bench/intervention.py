@@ -2,7 +2,8 @@
 
 The paper's appendix intervention: same observation, same instruction, same memory, only the
 coordinate in the prompt changed - to the previous or the next milestone's value. At each
-decision point (a replanning call of an in-process evaluation episode) we compare:
+decision point (a replanning call of an in-process episode, driven by the policy itself or, with
+`--driver expert`, by the expert so that every milestone is reached) we compare:
 
     d_noise  distance between two chunks at the served coordinate with different sampling noise
     d_prev, d_next  distance between the served chunk and the chunk with the coordinate set to
@@ -32,10 +33,11 @@ import torch
 from taskanchor.evaluation import InProcessSession
 from taskanchor.policy import Policy, PolicyInput, load_policy
 from taskanchor.serving.service import step_noise_seed
+from taskanchor_bench.coordinate_plot import Trace, plot_traces
 from taskanchor_client.runtime import ExecutionProtocol
 from taskanchor_client.types import ActResult
 from taskanchor_sim.evaluation import run_episode
-from taskanchor_sim.rollout import make_env
+from taskanchor_sim.rollout import make_env, run_expert_episode
 from taskanchor_sim.tasks import TASKS
 
 
@@ -71,6 +73,12 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--seed-start", type=int, default=10_000)
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results"))
     parser.add_argument("--threads", type=int, default=None)
+    parser.add_argument(
+        "--driver",
+        choices=sorted(DRIVERS),
+        default="policy",
+        help="who acts in the episodes: the policy itself, or the expert (every milestone reached)",
+    )
     parser.set_defaults(func=run)
 
 
@@ -122,6 +130,34 @@ def _recorded_episodes(
     return recorded
 
 
+def _expert_episodes(
+    policy: Policy, tasks: list[str], episodes: int, seed_start: int
+) -> list[list[DecisionPoint]]:
+    """The expert drives; the policy is called at every replanning frame of the expert's
+    episode (building its memory from those frames), so every milestone has decision points."""
+    every = policy.metadata.replanning_horizon
+    recorded = []
+    for task in tasks:
+        env = make_env(task)
+        for seed in range(seed_start, seed_start + episodes):
+            frames = run_expert_episode(task, seed, env=env).frames[::every]
+            session = RecordingSession(policy, TASKS[task].instruction, seed)
+            points = []
+            for i, frame in enumerate(frames):
+                out = session.act({"images": frame["images"], "state": frame["state"]})
+                milestone, m_total = frame["milestone"], frame["num_milestones"]
+                point = DecisionPoint(
+                    task, seed, i, milestone, m_total, out.coordinate, session.requests[-1]
+                )
+                points.append(point)
+            recorded.append(points)
+        env.close()
+    return recorded
+
+
+DRIVERS = {"policy": _recorded_episodes, "expert": _expert_episodes}
+
+
 def _distance(a: np.ndarray, b: np.ndarray, execution: int) -> float:
     return float(np.linalg.norm(a[:execution, :3] - b[:execution, :3], axis=-1).mean())
 
@@ -163,7 +199,9 @@ def summarize(rows: list[Row]) -> dict[str, Any]:
         [r.d_noise for r in rows for d in (r.d_prev, r.d_next) if d is not None]
     )
     toward = [r.toward for r in rows if r.toward is not None]
+    errors = [abs(r.predicted - r.milestone / r.num_milestones) for r in rows]
     return {
+        "coordinate_mae": float(np.mean(errors)),
         "decision_points": len(rows),
         "interventions": len(d_int),
         "d_noise_median_m": float(np.median(d_noise)),
@@ -187,6 +225,8 @@ def plot(rows: list[Row], path: Path) -> None:
         ("d_next", "coordinate -> next milestone"),
     ):
         pairs = [(r.d_noise, getattr(r, key)) for r in rows if getattr(r, key) is not None]
+        if not pairs:  # e.g. no decision point past the first milestone
+            continue
         ax.scatter(*zip(*pairs, strict=True), s=8, alpha=0.6, label=label)
     limits = [1e-4, 1.0]
     ax.plot(limits, limits, "k--", linewidth=1, label="equal to sampling noise")
@@ -203,6 +243,18 @@ def plot(rows: list[Row], path: Path) -> None:
     plt.close(fig)
 
 
+def plot_coordinates(rows: list[Row], path: Path) -> None:
+    """Predicted p_t against p*_t = m / M over the first episode of each task."""
+    traces = []
+    for task in dict.fromkeys(r.task for r in rows):
+        first = next(r.seed for r in rows if r.task == task)
+        episode = [r for r in rows if r.task == task and r.seed == first]
+        targets = [r.milestone / r.num_milestones for r in episode]
+        steps, predicted = [r.step for r in episode], [r.predicted for r in episode]
+        traces.append(Trace(task, first, steps, targets, predicted))
+    plot_traces(traces, path)
+
+
 def run(args: argparse.Namespace) -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -211,17 +263,20 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit(f"the {policy.variant.value} variant has no coordinate in its prompt")
     start = time.perf_counter()
     rows: list[Row] = []
-    for points in _recorded_episodes(policy, list(TASKS), args.episodes_per_task, args.seed_start):
+    episodes = DRIVERS[args.driver](policy, list(TASKS), args.episodes_per_task, args.seed_start)
+    for points in episodes:
         rows += _study_episode(policy, points)
     summary = summarize(rows) | {
         "wall_s": time.perf_counter() - start,
         "checkpoint": str(args.checkpoint),
+        "driver": args.driver,
     }
     summary["command"] = getattr(args, "command_line", "taskanchor-bench intervention")
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "intervention.json").write_text(
+    (args.out / f"intervention-{args.driver}.json").write_text(
         json.dumps({"summary": summary, "rows": [asdict(r) for r in rows]}, indent=2) + "\n"
     )
-    plot(rows, args.out / "intervention.png")
+    plot(rows, args.out / f"intervention-{args.driver}.png")
+    plot_coordinates(rows, args.out / f"coordinates-{args.driver}.png")
     print(json.dumps(summary, indent=2))
     return 0

@@ -13,6 +13,8 @@ import json
 from pathlib import Path
 from typing import Any
 
+from taskanchor_bench.coordinate_plot import Trace, plot_traces
+
 VARIANTS = ("reactive", "taskanchor", "coord-only", "visual-only")
 
 
@@ -66,25 +68,15 @@ def table(runs: dict[str, dict[str, Any]]) -> list[str]:
 
 
 def plot_coordinates(run: dict[str, Any], path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    tasks = list(run["tasks"])
-    fig, axes = plt.subplots(2, (len(tasks) + 1) // 2, figsize=(14, 5.5), dpi=100, sharey=True)
-    for ax, task in zip(axes.flat, tasks, strict=False):
-        episode = run["tasks"][task]["per_episode"][0]
-        steps = range(len(episode["targets"]))
-        ax.step(steps, episode["targets"], where="post", label="p*")
-        ax.plot(steps, episode["coordinates"], "o-", markersize=3, label="p")
-        ax.set_title(f"{task} (seed {episode['seed']})", fontsize=9)
-        ax.set_xlabel("replanning step", fontsize=8)
-        ax.set_ylim(-0.05, 1.05)
-    axes.flat[0].legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    """The first evaluation episode of each task."""
+    traces = []
+    for task, row in run["tasks"].items():
+        episode = row["per_episode"][0]
+        steps = list(range(len(episode["targets"])))
+        traces.append(
+            Trace(task, episode["seed"], steps, episode["targets"], episode["coordinates"])
+        )
+    plot_traces(traces, path)
 
 
 def report(runs: dict[str, dict[str, Any]], notes: str) -> str:

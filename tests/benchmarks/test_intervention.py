@@ -5,10 +5,18 @@ from __future__ import annotations
 import math
 
 from taskanchor.policy.checkpoint import random_default_policy
-from taskanchor_bench.intervention import Row, _recorded_episodes, _study_episode, summarize
+from taskanchor_bench.intervention import (
+    Row,
+    _expert_episodes,
+    _recorded_episodes,
+    _study_episode,
+    plot,
+    plot_coordinates,
+    summarize,
+)
 
 
-def test_each_decision_point_gets_noise_and_intervention_distances():
+def test_each_decision_point_gets_noise_and_intervention_distances(tmp_path):
     policy = random_default_policy()
     (points,) = _recorded_episodes(policy, ["LiftThreeTimes"], episodes=1, seed_start=10000)
     assert len(points) > 3 and all(p.request is not None for p in points)
@@ -21,6 +29,10 @@ def test_each_decision_point_gets_noise_and_intervention_distances():
     summary = summarize(rows)
     assert summary["decision_points"] == len(rows)
     assert math.isfinite(summary["median_ratio"])
+    plot(rows, tmp_path / "intervention.png")
+    assert (tmp_path / "intervention.png").stat().st_size > 0
+    plot_coordinates(rows, tmp_path / "coordinates.png")
+    assert (tmp_path / "coordinates.png").stat().st_size > 0
 
 
 def test_summary_counts_interventions_above_the_noise():
@@ -33,3 +45,13 @@ def test_summary_counts_interventions_above_the_noise():
     assert summary["interventions"] == 4
     assert summary["fraction_above_noise"] == 0.75
     assert summary["toward_next_stage_fraction"] == 0.5
+
+
+def test_expert_driven_episodes_reach_every_milestone():
+    policy = random_default_policy()
+    (points,) = _expert_episodes(policy, ["LiftThreeTimes"], episodes=1, seed_start=10000)
+    milestones = {p.milestone for p in points}
+    assert min(milestones) == 0 and max(milestones) >= points[0].num_milestones - 1
+    rows = _study_episode(policy, points)
+    assert any(r.d_prev is not None for r in rows) and any(r.toward is not None for r in rows)
+    assert 0 <= summarize(rows)["coordinate_mae"] <= 1

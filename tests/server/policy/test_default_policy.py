@@ -2,15 +2,9 @@
 
 import json
 
-import pytest
-
 from taskanchor.policy import load_policy
 from taskanchor.policy.checkpoint import CONFIG_FILE, DEFAULT_DIR, WEIGHTS_FILE
 from taskanchor_sim.tasks import TASKS
-
-pytestmark = pytest.mark.skipif(
-    not (DEFAULT_DIR / CONFIG_FILE).is_file(), reason="no trained default policy installed"
-)
 
 
 def test_the_default_policy_is_a_trained_taskanchor_model_of_every_task():
