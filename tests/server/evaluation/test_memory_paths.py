@@ -1,5 +1,10 @@
 """The serving path (running sums) and the reference path (the whole memory bank) give the same
-evaluation: same seeds and sampling noise, the same actions within float32 tolerance."""
+evaluation: same seeds and sampling noise, the same actions within float32 tolerance.
+
+Both sessions see the same observation at every call (the serving path's actions drive the
+episode): a closed-loop comparison would let float32 rounding, amplified by the trained flow
+head, move the two episodes apart, and then compare different observations.
+"""
 
 import numpy as np
 import pytest
@@ -12,35 +17,58 @@ from taskanchor_sim.evaluation import run_episode
 from taskanchor_sim.tasks import TASKS
 
 
-class Recording(InProcessSession):
-    def __init__(self, *args):
-        super().__init__(*args)
-        self.replies = []
+class Lockstep:
+    """Asks both sessions at every call; acts on the serving path's reply."""
+
+    def __init__(self, task: str, seed: int) -> None:
+        self.sessions = {
+            path: InProcessSession(
+                load_policy("default", memory_path=path), TASKS[task].instruction, seed
+            )
+            for path in ("serving", "reference")
+        }
+        self.replies = {path: [] for path in self.sessions}
 
     def act(self, observation):
-        reply = super().act(observation)
-        self.replies.append(reply)
-        return reply
+        for path, session in self.sessions.items():
+            self.replies[path].append(session.act(observation))
+        return self.replies["serving"][-1]
 
-
-def episode(memory_path: str, task: str, seed: int):
-    policy = load_policy("default", memory_path=memory_path)
-    meta = policy.metadata
-    protocol = ExecutionProtocol(
-        meta.prediction_horizon, meta.execution_horizon, meta.replanning_horizon
-    )
-    session = Recording(policy, TASKS[task].instruction, seed)
-    return run_episode(task, seed, session, protocol), session.replies
+    def close(self) -> None:
+        for session in self.sessions.values():
+            session.close()
 
 
 @pytest.mark.parametrize("task, seed", [("PutBackBlock", 10_000), ("Checkout", 10_001)])
 def test_serving_and_reference_memory_paths_evaluate_alike(task, seed):
     torch.set_num_threads(1)
-    serving, serving_replies = episode("serving", task, seed)
-    reference, reference_replies = episode("reference", task, seed)
-    assert len(serving_replies) == len(reference_replies) >= 3
-    for a, b in zip(serving_replies, reference_replies, strict=True):
+    lockstep = Lockstep(task, seed)
+    meta = lockstep.sessions["serving"].policy.metadata
+    protocol = ExecutionProtocol(
+        meta.prediction_horizon, meta.execution_horizon, meta.replanning_horizon
+    )
+    run_episode(task, seed, lockstep, protocol)
+    serving, reference = lockstep.replies["serving"], lockstep.replies["reference"]
+    assert len(serving) >= 3
+    for a, b in zip(serving, reference, strict=True):
         np.testing.assert_allclose(a.actions, b.actions, rtol=1e-4, atol=1e-4)
         assert abs(a.coordinate - b.coordinate) < 1e-4
         assert a.memory_frames == b.memory_frames
-    assert serving.result == reference.result
+    assert serving[-1].memory_frames == len(serving)
+
+
+@pytest.mark.parametrize("task, seed", [("PutBackBlock", 10_000), ("Checkout", 10_001)])
+def test_closed_loop_episodes_of_both_paths_end_alike(task, seed):
+    """Each path driving its own episode: the actions part after some calls (float32 rounding,
+    amplified), but the evaluation result (success, stages, failure) is the same."""
+    torch.set_num_threads(1)
+    results = []
+    for path in ("serving", "reference"):
+        policy = load_policy("default", memory_path=path)
+        meta = policy.metadata
+        protocol = ExecutionProtocol(
+            meta.prediction_horizon, meta.execution_horizon, meta.replanning_horizon
+        )
+        session = InProcessSession(policy, TASKS[task].instruction, seed)
+        results.append(run_episode(task, seed, session, protocol).result)
+    assert results[0] == results[1]
