@@ -193,7 +193,11 @@ def _baseline_warning(results: dict[str, Any]) -> list[str]:
         f"{_ms(in_process)} ms per call in the benchmark process's in-process service but "
         f"{_ms(min(v for v in served if v is not None))} ms in the server process (same "
         "checkpoint, threads and batching), so round trip - in-process call came out negative. "
-        "The goals of section 3 read the stub columns, whose in-process call runs no model.",
+        "The likely cause: this process runs torch on two threads (the earlier sections on the "
+        "main thread, the service on its inference thread), so two OpenMP pools share the "
+        "cores; the same model timed on a fresh process's main thread, then on a second "
+        "thread, then on the main thread again took 17.8, 68.3 and 62.8 ms. The goals of "
+        "section 3 read the stub columns, whose in-process call runs no model.",
     ]
 
 
