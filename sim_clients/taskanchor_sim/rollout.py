@@ -17,6 +17,7 @@ a rollout is reproducible.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -65,36 +66,18 @@ def run_expert_episode(
     """
     if action_noise < 0:
         raise ValueError(f"action_noise must be >= 0, got {action_noise}")
-    env = env or make_env(task, image_size)
-    if env.task.name != task:
-        raise ValueError(f"env is for {env.task.name}, not {task}")
-    options = None if hidden is None else {"hidden": hidden}
-    obs, info = env.reset(seed=seed, options=options)
+    env, obs, info = _reset(task, seed, image_size, env, hidden)
     expert = make_expert(env)
     expert.reset()
     noise = np.random.default_rng([seed, _NOISE_STREAM])
     scale = np.array([1.0, 1.0, 1.0, YAW_NOISE_PER_METRE, 0.0]) * action_noise
 
-    frames: list[dict[str, Any]] = []
-    for _ in range(env.task.horizon):
-        action = expert.act()
-        frames.append(
-            {
-                "images": obs["images"],
-                "state": obs["state"],
-                "action": action,
-                "milestone": info["milestone"],
-                "num_milestones": info["num_milestones"],
-                "coordinate": info["milestone"] / info["num_milestones"],
-                "success": info["success"],
-            }
-        )
+    def execute(action: np.ndarray) -> np.ndarray:
         perturb = action_noise > 0 and not expert.holding_still
         executed = action + scale * noise.standard_normal(5) if perturb else action
-        obs, _, terminated, truncated, info = env.step(executed.astype(np.float32))
-        if terminated or truncated:
-            break
-    return ExpertEpisode(frames, EpisodeResult.from_info(task, seed, len(frames), info))
+        return executed.astype(np.float32)
+
+    return _episode(task, seed, env, obs, info, expert.act, execute)
 
 
 def run_present_only_episode(
@@ -109,15 +92,35 @@ def run_present_only_episode(
 
     The frames and the result are those of `run_expert_episode`, without action noise.
     """
+    env, obs, info = _reset(task, seed, image_size, env, hidden)
+    expert = make_present_only_expert(env, seed)
+    return _episode(task, seed, env, obs, info, expert.act, lambda action: action)
+
+
+def _reset(
+    task: str, seed: int, image_size: int, env: TaskEnv | None, hidden: int | None
+) -> tuple[TaskEnv, dict[str, Any], dict[str, Any]]:
     env = env or make_env(task, image_size)
     if env.task.name != task:
         raise ValueError(f"env is for {env.task.name}, not {task}")
     options = None if hidden is None else {"hidden": hidden}
     obs, info = env.reset(seed=seed, options=options)
-    expert = make_present_only_expert(env, seed)
+    return env, obs, info
+
+
+def _episode(
+    task: str,
+    seed: int,
+    env: TaskEnv,
+    obs: dict[str, Any],
+    info: dict[str, Any],
+    act: Callable[[], np.ndarray],
+    execute: Callable[[np.ndarray], np.ndarray],
+) -> ExpertEpisode:
+    """Step until the episode ends; each frame: the observation, the clean action, the labels."""
     frames: list[dict[str, Any]] = []
     for _ in range(env.task.horizon):
-        action = expert.act()
+        action = act()
         frames.append(
             {
                 "images": obs["images"],
@@ -129,7 +132,7 @@ def run_present_only_episode(
                 "success": info["success"],
             }
         )
-        obs, _, terminated, truncated, info = env.step(action)
+        obs, _, terminated, truncated, info = env.step(execute(action))
         if terminated or truncated:
             break
     return ExpertEpisode(frames, EpisodeResult.from_info(task, seed, len(frames), info))
