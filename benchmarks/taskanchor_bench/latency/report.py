@@ -152,7 +152,8 @@ def transports_section(results: dict[str, Any]) -> list[str]:
         "## 3. Transports: the server's overhead over its stack's floor",
         "",
         f"The same observation ({cameras}, state {observation['state_dim']} float32) through "
-        f"the service in-process and through `{results['server_command']}` (a child process, "
+        f"the service in-process (`PolicyService.act` in a child process of its own, timed inside "
+        f"it) and through `{results['server_command']}` (a child process, "
         "loopback), each transport beside an echo server of the same stack (FastAPI/uvicorn, "
         "grpc.aio, uvicorn WebSocket) that answers with the real server's reply bytes. Same "
         "client code for both. Server overhead = round trip - in-process call; floor = echo "
@@ -187,17 +188,15 @@ def _baseline_warning(results: dict[str, Any]) -> list[str]:
         return []
     in_process = results["in_process"]["service_infer_p50_ms"]
     served = [row["server_infer_p50_ms"] for row in results["transports"].values()]
+    negative = [name for name, row in results["transports"].items() if row["overhead_ms"] < 0]
     return [
         "",
-        f"**The real-model overhead is not valid in this run**: the model took "
-        f"{_ms(in_process)} ms per call in the benchmark process's in-process service but "
+        f"**The real-model overhead is below the model's own spread in this run**: the model "
+        f"took {_ms(in_process)} ms per call in the in-process service and "
         f"{_ms(min(v for v in served if v is not None))} ms in the server process (same "
-        "checkpoint, threads and batching), so round trip - in-process call came out negative. "
-        "The likely cause: this process runs torch on two threads (the earlier sections on the "
-        "main thread, the service on its inference thread), so two OpenMP pools share the "
-        "cores; the same model timed on a fresh process's main thread, then on a second "
-        "thread, then on the main thread again took 17.8, 68.3 and 62.8 ms. The goals of "
-        "section 3 read the stub columns, whose in-process call runs no model.",
+        f"checkpoint, threads and batching), so round trip - in-process call came out negative "
+        f"for {', '.join(negative)}. The goals of section 3 read the stub columns, whose "
+        "calls run no model.",
     ]
 
 

@@ -7,6 +7,7 @@ the wall clock around the call is the latency.
 
 from __future__ import annotations
 
+import abc
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass
@@ -70,6 +71,15 @@ class LatencyStats:
         return asdict(self)
 
 
+class SelfTimed(abc.ABC):
+    """A call that times itself where it runs (e.g. in a child process), without the cost of
+    reaching it."""
+
+    @abc.abstractmethod
+    def timed(self) -> float:
+        """Run once; the call's own latency in ms."""
+
+
 class DeviceClock:
     """Times one call on `device`: wall clock on the CPU, CUDA events on a GPU."""
 
@@ -77,7 +87,9 @@ class DeviceClock:
         self.device = device
 
     def time_call(self, fn: Callable[[], object]) -> float:
-        """The latency of one call of `fn`, in ms."""
+        """The latency of one call of `fn`, in ms (a `SelfTimed` call reports its own)."""
+        if isinstance(fn, SelfTimed):
+            return fn.timed()
         if self.device.type != "cuda":
             start = time.perf_counter()
             fn()
@@ -122,7 +134,7 @@ def measure_interleaved(
         raise ValueError(f"block must be >= 1, got {block}")
     for _ in range(repeats.burn_in):
         for fn in fns.values():
-            fn()
+            clock.time_call(fn)
     samples: dict[str, list[float]] = {name: [] for name in fns}
     deadline = time.perf_counter() + repeats.budget_s
     done = 0

@@ -9,8 +9,8 @@ The same is measured against the stub server (`stub_server`: the real server, th
 out) and its own in-process service: that overhead is the server's code alone, while the real
 one also holds what a ~20 ms wait between request and reply costs (cold caches, wake-ups).
 All calls are timed in turn, in blocks of `BLOCK` calls each, so that a change in the
-machine's load reaches them alike; the servers are child processes, the in-process services
-live in this one.
+machine's load reaches them alike. The servers are child processes, and so are the
+in-process services (`ChildInProcessService`: timed inside the child, without the pipe).
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ import httpx
 import numpy as np
 
 from taskanchor_bench.latency.config import LatencyConfig
-from taskanchor_bench.latency.in_process import InProcessService, policy_loader
+from taskanchor_bench.latency.in_process import ChildInProcessService
 from taskanchor_bench.latency.round_trips import (
     TRANSPORTS,
     GrpcRoundTrip,
@@ -38,7 +38,6 @@ from taskanchor_bench.latency.servers import (
     echo_server,
     stub_server,
 )
-from taskanchor_bench.latency.stub_server import StubPolicy
 from taskanchor_bench.latency.timing import WALL_CLOCK, LatencyStats, measure_interleaved
 from taskanchor_client import HttpPolicyClient, Metadata, Observation
 
@@ -101,7 +100,7 @@ def _p50(timings: list[dict[str, float]], stage: str) -> float | None:
     return float(np.median(values)) if values else None
 
 
-def _in_process_row(stats: LatencyStats, service: InProcessService) -> dict[str, Any]:
+def _in_process_row(stats: LatencyStats, service: ChildInProcessService) -> dict[str, Any]:
     return {
         **stats.to_dict(),
         "service_total_p50_ms": _p50(service.server_timing, "total"),
@@ -135,14 +134,12 @@ def _row(name: str, stats: dict[str, LatencyStats], trips: dict, reply_bytes: in
 
 
 def _calls(
-    services: dict[str, InProcessService],
+    services: dict[str, ChildInProcessService],
     trips: dict[str, dict[str, RoundTrip]],
-    wire_observation: dict[str, Any],
 ) -> dict[str, Callable[[], object]]:
     """Every call to time, named `kind/transport` (kind: server, stub, echo)."""
     calls: dict[str, Callable[[], object]] = {
-        f"{kind}/in_process": lambda service=service: service.act(wire_observation)
-        for kind, service in services.items()
+        f"{kind}/in_process": service for kind, service in services.items()
     }
     for kind, per_transport in trips.items():
         calls.update({f"{kind}/{name}": trip for name, trip in per_transport.items()})
@@ -158,9 +155,11 @@ def run(
 ) -> dict[str, Any]:
     """`server`: a ready `taskanchor serve` started with `settings`, whose `metadata`."""
     services = {
-        "server": InProcessService(policy_loader(settings), settings, INSTRUCTION),
-        "stub": InProcessService(StubPolicy.of_default_policy, settings, INSTRUCTION),
+        "server": ChildInProcessService("policy", settings, INSTRUCTION),
+        "stub": ChildInProcessService("stub", settings, INSTRUCTION),
     }
+    for service in services.values():
+        service.observation = observation.to_wire()
     try:
         with (
             stub_server(settings) as stub,
@@ -172,7 +171,7 @@ def run(
             with round_trips(echo, metadata, observation, sessions=False) as floor:
                 trips = {"server": real, "stub": stubbed, "echo": floor}
                 stats = measure_interleaved(
-                    _calls(services, trips, observation.to_wire()),
+                    _calls(services, trips),
                     config.transport_repeats,
                     WALL_CLOCK,
                     block=BLOCK,
