@@ -22,7 +22,6 @@ import argparse
 import dataclasses
 import json
 import time
-from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -30,32 +29,10 @@ from typing import Any
 import numpy as np
 import torch
 
-from taskanchor.evaluation import InProcessSession
-from taskanchor.policy import Policy, PolicyInput, load_policy
-from taskanchor.serving.service import step_noise_seed
+from taskanchor.policy import load_policy
 from taskanchor_bench.coordinate_plot import Trace, plot_traces
-from taskanchor_client.runtime import ExecutionProtocol
-from taskanchor_client.types import ActResult
-from taskanchor_sim.evaluation import run_episode
-from taskanchor_sim.rollout import make_env, run_expert_episode
+from taskanchor_bench.decision_points import DRIVERS, DecisionPoint, Site
 from taskanchor_sim.tasks import TASKS
-
-
-@dataclass(frozen=True)
-class Site:
-    """Where a decision was taken, and the coordinate the policy predicted there."""
-
-    task: str
-    seed: int
-    step: int
-    milestone: int
-    num_milestones: int
-    predicted: float
-
-
-@dataclass(frozen=True)
-class DecisionPoint(Site):
-    request: Any = None  # the PolicyInput of the call, memory as it was before it
 
 
 @dataclass(frozen=True)
@@ -80,82 +57,6 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         help="who acts in the episodes: the policy itself, or the expert (every milestone reached)",
     )
     parser.set_defaults(func=run)
-
-
-class RecordingSession(InProcessSession):
-    """An in-process session that keeps every call's request, memory as it was before the call."""
-
-    def __init__(self, policy: Policy, instruction: str, seed: int) -> None:
-        super().__init__(policy, instruction, seed)
-        self.requests: list[PolicyInput] = []
-
-    def act(self, observation: Mapping[str, Any]) -> ActResult:
-        self.requests.append(
-            PolicyInput(
-                images=observation["images"],
-                state=np.asarray(observation["state"], np.float32),
-                instruction=self.instruction,
-                memory=self.memory,
-                noise_seed=step_noise_seed(self.seed, self.next_step),
-            )
-        )
-        return super().act(observation)
-
-
-def _recorded_episodes(
-    policy: Policy, tasks: list[str], episodes: int, seed_start: int
-) -> list[list[DecisionPoint]]:
-    """Run in-process episodes; keep every call's request (memory before the call) and labels."""
-    meta = policy.metadata
-    protocol = ExecutionProtocol(
-        meta.prediction_horizon, meta.execution_horizon, meta.replanning_horizon
-    )
-    recorded = []
-    for task in tasks:
-        env = make_env(task)
-        m_total = TASKS[task].num_milestones
-        for seed in range(seed_start, seed_start + episodes):
-            session = RecordingSession(policy, TASKS[task].instruction, seed)
-            outcome = run_episode(task, seed, session, protocol, env=env)
-            calls = zip(outcome.calls, session.requests, strict=True)
-            recorded.append(
-                [
-                    DecisionPoint(
-                        task, seed, i, round(c.target * m_total), m_total, c.coordinate, request=r
-                    )
-                    for i, (c, r) in enumerate(calls)
-                ]
-            )
-        env.close()
-    return recorded
-
-
-def _expert_episodes(
-    policy: Policy, tasks: list[str], episodes: int, seed_start: int
-) -> list[list[DecisionPoint]]:
-    """The expert drives; the policy is called at every replanning frame of the expert's
-    episode (building its memory from those frames), so every milestone has decision points."""
-    every = policy.metadata.replanning_horizon
-    recorded = []
-    for task in tasks:
-        env = make_env(task)
-        for seed in range(seed_start, seed_start + episodes):
-            frames = run_expert_episode(task, seed, env=env).frames[::every]
-            session = RecordingSession(policy, TASKS[task].instruction, seed)
-            points = []
-            for i, frame in enumerate(frames):
-                out = session.act({"images": frame["images"], "state": frame["state"]})
-                milestone, m_total = frame["milestone"], frame["num_milestones"]
-                point = DecisionPoint(
-                    task, seed, i, milestone, m_total, out.coordinate, session.requests[-1]
-                )
-                points.append(point)
-            recorded.append(points)
-        env.close()
-    return recorded
-
-
-DRIVERS = {"policy": _recorded_episodes, "expert": _expert_episodes}
 
 
 def _distance(a: np.ndarray, b: np.ndarray, execution: int) -> float:

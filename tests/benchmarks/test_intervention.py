@@ -5,10 +5,9 @@ from __future__ import annotations
 import math
 
 from taskanchor.policy.checkpoint import random_default_policy
+from taskanchor_bench.decision_points import expert_driven, policy_driven
 from taskanchor_bench.intervention import (
     Row,
-    _expert_episodes,
-    _recorded_episodes,
     _study_episode,
     plot,
     plot_coordinates,
@@ -18,7 +17,7 @@ from taskanchor_bench.intervention import (
 
 def test_each_decision_point_gets_noise_and_intervention_distances(tmp_path):
     policy = random_default_policy()
-    (points,) = _recorded_episodes(policy, ["LiftThreeTimes"], episodes=1, seed_start=10000)
+    (points,) = policy_driven(policy, ["LiftThreeTimes"], episodes=1, seed_start=10000)
     assert len(points) > 3 and all(p.request is not None for p in points)
     rows = _study_episode(policy, points)
     assert len(rows) == len(points)
@@ -49,7 +48,7 @@ def test_summary_counts_interventions_above_the_noise():
 
 def test_expert_driven_episodes_reach_every_milestone():
     policy = random_default_policy()
-    (points,) = _expert_episodes(policy, ["LiftThreeTimes"], episodes=1, seed_start=10000)
+    (points,) = expert_driven(policy, ["LiftThreeTimes"], episodes=1, seed_start=10000)
     milestones = {p.milestone for p in points}
     assert min(milestones) == 0 and max(milestones) >= points[0].num_milestones - 1
     rows = _study_episode(policy, points)

@@ -5,10 +5,8 @@ from __future__ import annotations
 
 import contextlib
 import os
-import socket
 import subprocess
 import sys
-import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,14 +14,9 @@ from typing import Any
 
 import httpx
 import pytest
+from support.server_process import free_port, wait_until_ready
 
 VENV_BIN = Path(sys.executable).parent
-
-
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
 
 
 @dataclass(frozen=True)
@@ -75,14 +68,7 @@ def serve_default_policy(log: Path) -> Iterator[ServedPolicy]:
         process, f"http://127.0.0.1:{http_port}", f"grpc://127.0.0.1:{grpc_port}", log
     )
     try:
-        deadline = time.monotonic() + 90
-        while True:
-            assert process.poll() is None, f"the server exited:\n{log.read_text()}"
-            assert time.monotonic() < deadline, f"the server did not get ready:\n{log.read_text()}"
-            with contextlib.suppress(httpx.TransportError):
-                if httpx.get(f"{served.http_url}/readyz", timeout=2).status_code == 200:
-                    break
-            time.sleep(0.1)
+        wait_until_ready(process, served.http_url, log)
         yield served
     finally:
         process.terminate()

@@ -71,8 +71,17 @@ class FlowMatchingHead(nn.Module):
         context: torch.Tensor,
         context_mask: torch.Tensor,
         generator: torch.Generator | None = None,
+        samples: int = 1,
     ) -> torch.Tensor:
-        """Flow-matching loss of normalized action chunks (B, H, A)."""
+        """Flow-matching loss of normalized action chunks (B, H, A), averaged over `samples`
+        (noise, tau) draws per chunk: the head is cheap next to the encoder and fusion that
+        made the context, so extra draws buy a lower-variance gradient for little time."""
+        if samples < 1:
+            raise ValueError(f"samples must be >= 1, got {samples}")
+        if samples > 1:
+            actions = actions.repeat_interleave(samples, dim=0)  # (B * samples, H, A)
+            context = context.repeat_interleave(samples, dim=0)
+            context_mask = context_mask.repeat_interleave(samples, dim=0)
         noise = torch.randn(actions.shape, generator=generator, device=actions.device)
         tau = torch.rand(actions.shape[0], generator=generator, device=actions.device)
         x = (1 - tau[:, None, None]) * noise + tau[:, None, None] * actions

@@ -52,6 +52,7 @@ class SmallVLA(nn.Module):
         state: torch.Tensor,
         actions: torch.Tensor,
         generator: torch.Generator | None = None,
+        samples: int = 1,
     ) -> torch.Tensor:
         context, mask = self.context(X, prompts, state)
-        return self.action_head.loss(actions, context, mask, generator)
+        return self.action_head.loss(actions, context, mask, generator, samples)

@@ -29,6 +29,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--stage2-steps", type=int, help="override the number of stage-2 updates")
     parser.add_argument("--seed", type=int, help="override the training seed")
     parser.add_argument("--lr", type=float, help="override the peak learning rate")
+    parser.add_argument(
+        "--flow-samples", type=int, help="override the (noise, tau) draws per chunk in the loss"
+    )
     parser.add_argument("--threads", type=int, help="torch threads (default: torch's choice)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     parser.set_defaults(func=run)
@@ -47,6 +50,7 @@ def run(args: argparse.Namespace) -> int:
         "stage2_steps": args.stage2_steps,
         "seed": args.seed,
         "lr": args.lr,
+        "flow_samples": args.flow_samples,
     }
     overrides = {k: v for k, v in overrides.items() if v is not None}
     if "stage2_steps" in overrides:

@@ -14,7 +14,7 @@ def _require(condition: bool, message: str) -> None:
 
 @dataclass(frozen=True)
 class TrainConfig:
-    stage1_steps: int = 2000  # reactive pre-training: encoder + fusion + action head
+    stage1_steps: int = 5000  # reactive pre-training: encoder + fusion + action head
     stage2_steps: int = 1000  # post-training on frozen visual features (every variant)
     adapter_warmup_steps: int = 200  # first stage-2 updates train only the adapter
     batch_size: int = 64  # samples per update (stage 2: episodes x queries)
@@ -24,6 +24,7 @@ class TrainConfig:
     betas: tuple[float, float] = (0.9, 0.95)
     grad_clip: float = 1.0
     lr_warmup_steps: int = 100
+    flow_samples: int = 1  # (noise, tau) draws per chunk in the flow-matching loss
     lambda_coord: float = 1.0  # L = L_act + lambda_coord * L_coord
     recon_weight: float = 1.0  # stage-1 auxiliary image reconstruction (keeps features generic)
     frame_stride: int = 2  # keep every n-th demonstration frame as a training sample
@@ -40,6 +41,7 @@ class TrainConfig:
             self.batch_size % self.queries_per_episode == 0,
             "batch_size must be a multiple of queries",
         )
+        _require(self.flow_samples >= 1, "flow_samples must be >= 1")
         _require(self.lr > 0 and self.grad_clip > 0, "lr and grad_clip must be > 0")
         _require(
             self.replan_stride % self.frame_stride == 0,

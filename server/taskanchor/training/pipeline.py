@@ -157,7 +157,7 @@ def _stage1(
         state, chunk = batches.targets(frames)
         X = backbone.encode_images(images)
         action_loss = backbone.action_loss(
-            X, batches.prompts(frames, False), state, chunk, generator
+            X, batches.prompts(frames, False), state, chunk, generator, config.flow_samples
         )
         recon_loss = reconstruction_loss(decoder, X, images)
         return {
@@ -233,11 +233,12 @@ def _stage2(
 
     def losses(frames_or_steps, train: bool) -> dict[str, torch.Tensor]:
         g = generator if train else torch.Generator().manual_seed(0)
+        k = config.flow_samples if train else 1
         if adapter is None:
             frames = frames_or_steps
             state, chunk = batches.targets(frames)
             X = features[frames].float()
-            loss = backbone.action_loss(X, batches.prompts(frames, False), state, chunk, g)
+            loss = backbone.action_loss(X, batches.prompts(frames, False), state, chunk, g, k)
             return {"loss": loss, "action_loss": loss}
         steps = frames_or_steps
         out_ = adapter.forward_episodes(
@@ -248,7 +249,7 @@ def _stage2(
         X = out_.X_tilde if variant.uses_residual else features[steps.samples].float()
         state, chunk = batches.targets(steps.samples)
         prompts = batches.prompts(steps.samples, variant.uses_coordinate)  # teacher forcing: p*
-        action_loss = backbone.action_loss(X, prompts, state, chunk, g)
+        action_loss = backbone.action_loss(X, prompts, state, chunk, g, k)
         coord_loss = F.mse_loss(out_.p, torch.from_numpy(data.coordinate[steps.samples]))
         return {
             "loss": action_loss + config.lambda_coord * coord_loss,

@@ -36,3 +36,27 @@ def test_the_loss_regresses_the_configured_target():
 def test_unknown_flow_targets_are_refused():
     with pytest.raises(ValueError, match="flow_target"):
         BackboneConfig(flow_target="epsilon")
+
+
+def test_more_flow_samples_lower_the_variance_of_the_loss():
+    torch.manual_seed(2)
+    head = FlowMatchingHead(BackboneConfig(flow_target="velocity"))
+    chunk = torch.randn(4, 20, 5)
+    context, mask = torch.randn(4, 3, 128), torch.ones(4, 3, dtype=bool)
+
+    def spread(samples: int) -> float:
+        with torch.no_grad():
+            losses = [
+                head.loss(chunk, context, mask, torch.Generator().manual_seed(s), samples)
+                for s in range(24)
+            ]
+        return float(torch.stack(losses).std())
+
+    assert spread(8) < 0.6 * spread(1)
+
+
+def test_flow_samples_must_be_positive():
+    head = FlowMatchingHead(BackboneConfig())
+    context, mask = torch.zeros(2, 1, 128), torch.ones(2, 1, dtype=bool)
+    with pytest.raises(ValueError, match="samples"):
+        head.loss(torch.zeros(2, 20, 5), context, mask, samples=0)

@@ -7,7 +7,6 @@ import asyncio
 import contextlib
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -22,6 +21,7 @@ import httpx
 import numpy as np
 import pytest
 import torch
+from support.server_process import free_port, wait_until_ready
 
 from taskanchor.backbone import BackboneConfig
 from taskanchor.backbone.tokenizer import vocabulary_of
@@ -302,12 +302,6 @@ def slow_loader() -> type[SlowLoader]:
 VENV_BIN = Path(sys.executable).parent
 
 
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
 @dataclass
 class ServeProcess:
     process: subprocess.Popen
@@ -345,14 +339,7 @@ def serve_process(
         process = subprocess.Popen(list(argv), env=environ, stdout=sink, stderr=subprocess.STDOUT)
     served = ServeProcess(process, f"http://127.0.0.1:{http_port}", f"127.0.0.1:{grpc_port}", log)
     try:
-        deadline = time.monotonic() + 90
-        while True:
-            assert process.poll() is None, f"the server exited:\n{served.output()}"
-            assert time.monotonic() < deadline, f"the server did not get ready:\n{served.output()}"
-            with contextlib.suppress(httpx.TransportError):
-                if httpx.get(f"{served.http_url}/readyz", timeout=2).status_code == 200:
-                    break
-            time.sleep(0.1)
+        wait_until_ready(process, served.http_url, served.log)
         yield served
     finally:
         if process.poll() is None:

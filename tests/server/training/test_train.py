@@ -20,6 +20,8 @@ def test_quick_training_lowers_the_loss_and_writes_a_loadable_checkpoint(demos, 
         "--out",
         str(out),
         "--quick",
+        "--flow-samples",
+        "2",
         "--no-progress",
         "--threads",
         "1",
@@ -33,6 +35,9 @@ def test_quick_training_lowers_the_loss_and_writes_a_loadable_checkpoint(demos, 
         assert rows[-1]["val_action_loss"] < rows[0]["val_action_loss"], stage
     stage2 = _rows(log, "stage2-taskanchor")
     assert stage2[-1]["val_coord_loss"] < stage2[0]["val_coord_loss"]
+
+    recorded = json.loads((out / "config.json").read_text())["training"]["config"]
+    assert recorded["flow_samples"] == 2  # the override reached the run and its provenance
 
     policy = load_checkpoint(out)
     assert policy.metadata.trained and policy.metadata.variant == "taskanchor"

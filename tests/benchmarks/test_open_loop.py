@@ -1,0 +1,49 @@
+"""`taskanchor-bench open-loop`: the policy's chunks against the expert's, call by call."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from taskanchor.policy.checkpoint import random_default_policy
+from taskanchor_bench.cli import main
+from taskanchor_bench.decision_points import expert_driven
+from taskanchor_bench.open_loop import Call, compare, summarize
+
+
+def test_an_expert_episode_gives_a_comparison_per_replanning_call():
+    policy = random_default_policy()
+    (points,) = expert_driven(policy, ["LiftThreeTimes"], episodes=1, seed_start=10000)
+    assert all(p.expert_chunk.shape == (20, 5) for p in points)
+    calls = [compare(policy, p) for p in points]
+    assert len(calls) == len(points)
+    assert any(c.grasp_error_m is not None for c in calls)  # the expert grasps the block
+    assert all(c.end_error_m >= 0 and 0 <= c.grip_agreement <= 1 for c in calls)
+
+
+def _call(end: float, motion: float, grasp: float | None = None, yaw: float | None = None):
+    return Call("T", 0, 0, end, motion, grasp, yaw, 1.0)
+
+
+def test_the_summary_bins_by_expert_motion_and_counts_grasps_within_reach():
+    calls = [
+        _call(0.001, 0.0),
+        _call(0.03, 0.10, grasp=0.010, yaw=0.1),  # within 1.5 cm and 0.26 rad
+        _call(0.05, 0.20, grasp=0.020, yaw=0.1),  # too far
+        _call(0.01, 0.10, grasp=0.010, yaw=0.5),  # turned too far
+    ]
+    summary = summarize(calls)
+    assert summary["calls"] == 4 and summary["grasp_calls"] == 3
+    assert summary["would_grasp_fraction"] == pytest.approx(1 / 3)
+    (still, far) = summary["by_expert_motion"]
+    assert still["calls"] == 1 and far["calls"] == 3
+    assert far["hold_still_error_median_m"] == pytest.approx(0.10)
+
+
+def test_the_command_writes_its_json(tmp_path):
+    argv = ["open-loop", "--task", "LiftThreeTimes", "--episodes-per-task", "1"]
+    assert main([*argv, "--out", str(tmp_path)]) == 0
+    summary = json.loads((tmp_path / "open-loop.json").read_text())["summary"]
+    assert summary["calls"] > 3 and summary["seeds"] == [10000, 10000]
+    assert summary["command"].startswith("taskanchor-bench open-loop")

@@ -1,0 +1,31 @@
+"""A server in a process of its own: free ports, and waiting until it answers /readyz."""
+
+from __future__ import annotations
+
+import contextlib
+import socket
+import subprocess
+import time
+from pathlib import Path
+
+import httpx
+
+READY_TIMEOUT_S = 90.0
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def wait_until_ready(process: subprocess.Popen, http_url: str, log: Path) -> None:
+    """Poll `GET /readyz` until 200; fail with the server's log if it exits or times out."""
+    deadline = time.monotonic() + READY_TIMEOUT_S
+    while True:
+        assert process.poll() is None, f"the server exited:\n{log.read_text()}"
+        assert time.monotonic() < deadline, f"the server did not get ready:\n{log.read_text()}"
+        with contextlib.suppress(httpx.TransportError):
+            if httpx.get(f"{http_url}/readyz", timeout=2).status_code == 200:
+                return
+        time.sleep(0.1)
