@@ -26,12 +26,17 @@ import numpy as np
 import torch
 
 from taskanchor.policy import Policy, PolicyInput
-from taskanchor_bench.policy_study import add_study_arguments, study_setup, write_report
+from taskanchor_bench.policy_study import (
+    add_study_arguments,
+    closes,
+    first_closing,
+    study_setup,
+    write_report,
+)
 from taskanchor_sim.experts import make_expert
 from taskanchor_sim.rollout import make_env
 from taskanchor_sim.tasks import TASKS
 
-GRIP = 4
 RIDGE = 100.0  # on standardised features; a few thousand dimensions, tens of episodes
 
 
@@ -71,7 +76,7 @@ def first_frame(task: str, seed: int, env) -> FirstFrame:
     expert.reset()
     for step in range(env.task.horizon):
         action = expert.act()
-        if action[GRIP] >= 0.5:
+        if closes(action[None])[0]:
             return FirstFrame(obs["images"], obs["state"], action[:2].copy(), step)
         env.step(action)
     raise RuntimeError(f"{task} seed {seed}: the expert never closed the gripper")
@@ -104,8 +109,8 @@ def _policy_reach(policy: Policy, frame: FirstFrame, instruction: str, seed: int
         noise_seed=seed,
     )
     chunk = policy.act_batch([request])[0].actions
-    closing = np.flatnonzero(chunk[:, GRIP] >= 0.5)
-    return chunk[closing[0] if len(closing) else -1, :2]
+    k = first_closing(chunk)
+    return chunk[-1 if k is None else k, :2]
 
 
 def study_task(policy: Policy, task: str, train_n: int, eval_n: int) -> TaskRow:

@@ -28,11 +28,17 @@ import numpy as np
 
 from taskanchor.policy import Policy
 from taskanchor_bench.decision_points import DecisionPoint, expert_driven
-from taskanchor_bench.policy_study import add_study_arguments, study_setup, write_report
+from taskanchor_bench.policy_study import (
+    YAW,
+    add_study_arguments,
+    closes,
+    first_closing,
+    study_setup,
+    write_report,
+)
 from taskanchor_sim.gripper import GRASP_REACH, GRASP_YAW_TOLERANCE
 from taskanchor_sim.poses import yaw_distance
 
-YAW, GRIP = 3, 4  # indices of the yaw and the grip command in an action
 MOTION_BINS_M = (0.0, 0.02, 0.08, float("inf"))  # expert motion: holding still, short, long
 
 
@@ -65,10 +71,9 @@ def compare(policy: Policy, point: DecisionPoint) -> Call:
     predicted = policy.act_batch([point.request])[0].actions[:execution]
     expert = point.expert_chunk[:execution]
     xy_now = point.request.state[:2]
-    closing = np.flatnonzero(expert[:, GRIP] >= 0.5)
+    k = first_closing(expert)
     grasp = grasp_yaw = None
-    if len(closing) and expert[0, GRIP] < 0.5:
-        k = closing[0]  # the expert's first closing action
+    if k is not None and k > 0:  # the expert closes within the stretch, starting open
         grasp = float(np.abs(predicted[k, :3] - expert[k, :3]).max())
         grasp_yaw = yaw_distance(float(predicted[k, YAW]), float(expert[k, YAW]))
     return Call(
@@ -79,7 +84,7 @@ def compare(policy: Policy, point: DecisionPoint) -> Call:
         expert_motion_m=float(np.linalg.norm(expert[-1, :2] - xy_now)),
         grasp_error_m=grasp,
         grasp_yaw_error_rad=grasp_yaw,
-        grip_agreement=float(np.mean((predicted[:, GRIP] >= 0.5) == (expert[:, GRIP] >= 0.5))),
+        grip_agreement=float(np.mean(closes(predicted) == closes(expert))),
     )
 
 

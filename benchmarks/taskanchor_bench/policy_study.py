@@ -8,10 +8,24 @@ import json
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 
 from taskanchor.policy import Policy, load_policy
 from taskanchor_sim.tasks import TASKS
+
+YAW, GRIP = 3, 4  # indices of the yaw and the grip command in a suite action
+
+
+def closes(actions: np.ndarray) -> np.ndarray:
+    """Which actions of a chunk command the gripper closed.   (H, A) -> (H,) bool"""
+    return actions[:, GRIP] >= 0.5
+
+
+def first_closing(actions: np.ndarray) -> int | None:
+    """Index of the chunk's first closing action; None if it never closes."""
+    closing = np.flatnonzero(closes(actions))
+    return int(closing[0]) if len(closing) else None
 
 
 def add_study_arguments(parser: argparse.ArgumentParser) -> None:
