@@ -14,6 +14,10 @@ lead, and says which part of the chunk is off:
                    suite grasps only within GRASP_REACH per axis and GRASP_YAW_TOLERANCE, so a
                    call "would grasp" when both are within (taking the expert's pose as the
                    object's)
+    other_images_end_error
+                   the same call with the present images taken from another episode of the
+                   task at the same call (state, prompt and memory unchanged): if it is no
+                   worse than end_error, the policy does not read its present images
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ import argparse
 import itertools
 import json
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
@@ -52,6 +56,7 @@ class Call:
     grasp_error_m: float | None  # None: the expert does not close the gripper in this chunk
     grasp_yaw_error_rad: float | None
     grip_agreement: float  # fraction of executed actions with the same open / closed command
+    other_images_end_error_m: float | None  # None: no other episode has a call this late
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -65,11 +70,17 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
-def compare(policy: Policy, point: DecisionPoint) -> Call:
-    """The policy's chunk at one decision point against the expert's chunk from there."""
+def compare(policy: Policy, point: DecisionPoint, other: DecisionPoint | None = None) -> Call:
+    """The policy's chunk at one decision point against the expert's chunk from there; with
+    `other`, also the chunk from `other`'s present images in place of the point's own."""
     execution = policy.metadata.execution_horizon
     predicted = policy.act_batch([point.request])[0].actions[:execution]
     expert = point.expert_chunk[:execution]
+    swapped_error = None
+    if other is not None:
+        swapped = replace(point.request, images=other.request.images)
+        moved = policy.act_batch([swapped])[0].actions[:execution]
+        swapped_error = float(np.linalg.norm(moved[-1, :2] - expert[-1, :2]))
     xy_now = point.request.state[:2]
     k = first_closing(expert)
     grasp = grasp_yaw = None
@@ -85,12 +96,14 @@ def compare(policy: Policy, point: DecisionPoint) -> Call:
         grasp_error_m=grasp,
         grasp_yaw_error_rad=grasp_yaw,
         grip_agreement=float(np.mean(closes(predicted) == closes(expert))),
+        other_images_end_error_m=swapped_error,
     )
 
 
 def summarize(calls: list[Call]) -> dict:
     end = np.array([c.end_error_m for c in calls])
     motion = np.array([c.expert_motion_m for c in calls])
+    swaps = [c for c in calls if c.other_images_end_error_m is not None]
     grasp_calls = [c for c in calls if c.grasp_error_m is not None]
     grasps = np.array([c.grasp_error_m for c in grasp_calls])
     yaws = np.array([c.grasp_yaw_error_rad for c in grasp_calls])
@@ -119,14 +132,37 @@ def summarize(calls: list[Call]) -> dict:
         "grasp_reach_m": GRASP_REACH,
         "grasp_yaw_tolerance_rad": GRASP_YAW_TOLERANCE,
         "grip_agreement": float(np.mean([c.grip_agreement for c in calls])),
+        "other_images_calls": len(swaps),
+        "end_error_own_images_median_m": _median([c.end_error_m for c in swaps]),
+        "end_error_other_images_median_m": _median([c.other_images_end_error_m for c in swaps]),
     }
+
+
+def _median(values: list[float]) -> float | None:
+    return float(np.median(values)) if values else None
+
+
+def pair_calls(
+    episodes: list[list[DecisionPoint]],
+) -> list[tuple[DecisionPoint, DecisionPoint | None]]:
+    """Each call with the same call of the task's next episode (cyclically), if that has one."""
+    by_task: dict[str, list[list[DecisionPoint]]] = {}
+    for points in episodes:
+        if points:
+            by_task.setdefault(points[0].task, []).append(points)
+    pairs = []
+    for group in by_task.values():
+        for j, points in enumerate(group):
+            others = group[(j + 1) % len(group)] if len(group) > 1 else []
+            pairs += [(p, others[k] if k < len(others) else None) for k, p in enumerate(points)]
+    return pairs
 
 
 def run(args: argparse.Namespace) -> int:
     policy, tasks = study_setup(args)
     start = time.perf_counter()
     episodes = expert_driven(policy, tasks, args.episodes_per_task, args.seed_start)
-    calls = [compare(policy, point) for points in episodes for point in points]
+    calls = [compare(policy, point, other) for point, other in pair_calls(episodes)]
     summary = summarize(calls) | {
         "wall_s": time.perf_counter() - start,
         "variant": policy.variant.value,

@@ -35,6 +35,7 @@ from taskanchor_sim.stages import StageTracker
 from taskanchor_sim.tasks.spec import TaskSpec
 
 CONTROL_HZ = 10
+ROBOT_TYPE = "taskanchor_mocap_gripper"  # the robot_type of the datasets recorded here
 SUBSTEPS = 50  # 50 x 2 ms physics per 100 ms control step
 SETTLE_SUBSTEPS = 100  # let objects and springs come to rest before the first observation
 LAYOUT_JITTER = 0.02  # the whole layout shifts by one of {-2, 0, 2} cm in x and in y

@@ -13,6 +13,10 @@ stillness is what those task rules check. The noise stream is seeded from the ep
 a rollout is reproducible.
 
 `run_present_only_episode` runs the present-only expert (no memory) the same way, noise-free.
+
+`run_handover_episode` lets another policy drive first and hands over to the expert at a given
+step (the expert follows the episode from the start, so it knows which stages are done): the
+frames from the handover on are a demonstration of recovering from where that policy went.
 """
 
 from __future__ import annotations
@@ -72,7 +76,7 @@ def run_expert_episode(
     noise = np.random.default_rng([seed, _NOISE_STREAM])
     scale = np.array([1.0, 1.0, 1.0, YAW_NOISE_PER_METRE, 0.0]) * action_noise
 
-    def execute(action: np.ndarray) -> np.ndarray:
+    def execute(action: np.ndarray, _: dict[str, Any]) -> np.ndarray:
         perturb = action_noise > 0 and not expert.holding_still
         executed = action + scale * noise.standard_normal(5) if perturb else action
         return executed.astype(np.float32)
@@ -94,7 +98,47 @@ def run_present_only_episode(
     """
     env, obs, info = _reset(task, seed, image_size, env, hidden)
     expert = make_present_only_expert(env, seed)
-    return _episode(task, seed, env, obs, info, expert.act, lambda action: action)
+    return _episode(task, seed, env, obs, info, expert.act, lambda action, _: action)
+
+
+PolicyActions = Callable[[dict[str, Any]], np.ndarray]  # observation -> (n, A) actions to run
+
+
+def run_handover_episode(
+    task: str,
+    seed: int,
+    policy: PolicyActions,
+    handover: int,
+    image_size: int = 96,
+    *,
+    env: TaskEnv | None = None,
+) -> ExpertEpisode:
+    """`policy` drives for the first `handover` steps, then the expert; frames from the handover on.
+
+    `policy(observation)` returns the next actions to execute (a chunk's executed prefix); it is
+    called again when they have run. The expert is consulted at every step from the start, so
+    its program follows what the policy did (a stage the policy completed is skipped, an object
+    it dropped is picked again); its action is every frame's label. The result is the whole
+    episode's, so a failure before or after the handover counts.
+    """
+    if handover < 0:
+        raise ValueError(f"handover must be >= 0, got {handover}")
+    env, obs, info = _reset(task, seed, image_size, env, None)
+    expert = make_expert(env)
+    expert.reset()
+    queued: list[np.ndarray] = []
+    steps = 0
+
+    def execute(action: np.ndarray, observation: dict[str, Any]) -> np.ndarray:
+        nonlocal steps
+        steps += 1
+        if steps > handover:
+            return action
+        if not queued:
+            queued.extend(np.asarray(policy(observation), dtype=np.float32))
+        return queued.pop(0)
+
+    return _episode(task, seed, env, obs, info, expert.act, execute, record_from=handover)
 
 
 def _reset(
@@ -115,24 +159,30 @@ def _episode(
     obs: dict[str, Any],
     info: dict[str, Any],
     act: Callable[[], np.ndarray],
-    execute: Callable[[np.ndarray], np.ndarray],
+    execute: Callable[[np.ndarray, dict[str, Any]], np.ndarray],
+    record_from: int = 0,
 ) -> ExpertEpisode:
-    """Step until the episode ends; each frame: the observation, the clean action, the labels."""
+    """Step until the episode ends; each frame from step `record_from` on: the observation, the
+    clean action (the label), the labels of the observation. `execute(action, observation)`
+    returns what is sent to the env."""
     frames: list[dict[str, Any]] = []
-    for _ in range(env.task.horizon):
+    steps = 0
+    while steps < env.task.horizon:
         action = act()
-        frames.append(
-            {
-                "images": obs["images"],
-                "state": obs["state"],
-                "action": action,
-                "milestone": info["milestone"],
-                "num_milestones": info["num_milestones"],
-                "coordinate": info["milestone"] / info["num_milestones"],
-                "success": info["success"],
-            }
-        )
-        obs, _, terminated, truncated, info = env.step(execute(action))
+        if steps >= record_from:
+            frames.append(
+                {
+                    "images": obs["images"],
+                    "state": obs["state"],
+                    "action": action,
+                    "milestone": info["milestone"],
+                    "num_milestones": info["num_milestones"],
+                    "coordinate": info["milestone"] / info["num_milestones"],
+                    "success": info["success"],
+                }
+            )
+        obs, _, terminated, truncated, info = env.step(execute(action, obs))
+        steps += 1
         if terminated or truncated:
             break
-    return ExpertEpisode(frames, EpisodeResult.from_info(task, seed, len(frames), info))
+    return ExpertEpisode(frames, EpisodeResult.from_info(task, seed, steps, info))

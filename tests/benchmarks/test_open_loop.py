@@ -9,7 +9,7 @@ import pytest
 from taskanchor.policy.checkpoint import random_default_policy
 from taskanchor_bench.cli import main
 from taskanchor_bench.decision_points import expert_driven
-from taskanchor_bench.open_loop import Call, compare, summarize
+from taskanchor_bench.open_loop import Call, compare, pair_calls, summarize
 
 
 def test_an_expert_episode_gives_a_comparison_per_replanning_call():
@@ -22,8 +22,23 @@ def test_an_expert_episode_gives_a_comparison_per_replanning_call():
     assert all(c.end_error_m >= 0 and 0 <= c.grip_agreement <= 1 for c in calls)
 
 
+def test_another_episodes_images_change_the_chunk_only_if_the_policy_reads_them():
+    policy = random_default_policy()
+    episodes = expert_driven(policy, ["LiftThreeTimes"], episodes=2, seed_start=10000)
+    pairs = pair_calls(episodes)
+    assert len(pairs) == sum(map(len, episodes))
+    first, partner = pairs[3]
+    assert partner is episodes[1][3] and first is episodes[0][3]
+    own, swapped = compare(policy, first), compare(policy, first, partner)
+    assert own.other_images_end_error_m is None
+    assert swapped.end_error_m == own.end_error_m
+    assert swapped.other_images_end_error_m != swapped.end_error_m  # a random net reads pixels
+    blind = compare(policy, first, first)  # the same images: the same chunk
+    assert blind.other_images_end_error_m == pytest.approx(blind.end_error_m)
+
+
 def _call(end: float, motion: float, grasp: float | None = None, yaw: float | None = None):
-    return Call("T", 0, 0, end, motion, grasp, yaw, 1.0)
+    return Call("T", 0, 0, end, motion, grasp, yaw, 1.0, end + 0.01)
 
 
 def test_the_summary_bins_by_expert_motion_and_counts_grasps_within_reach():
@@ -39,6 +54,10 @@ def test_the_summary_bins_by_expert_motion_and_counts_grasps_within_reach():
     (still, far) = summary["by_expert_motion"]
     assert still["calls"] == 1 and far["calls"] == 3
     assert far["hold_still_error_median_m"] == pytest.approx(0.10)
+    assert summary["other_images_calls"] == 4
+    assert summary["end_error_other_images_median_m"] == pytest.approx(
+        summary["end_error_own_images_median_m"] + 0.01
+    )
 
 
 def test_the_command_writes_its_json(tmp_path):

@@ -8,9 +8,9 @@ import sys
 from collections.abc import Sequence
 
 from taskanchor import __version__
-from taskanchor.cli import adapter_info, evaluate, serve, train
+from taskanchor.cli import adapter_info, evaluate, record_recovery, serve, train
 
-COMMANDS = (adapter_info, serve, train, evaluate)
+COMMANDS = (adapter_info, serve, train, record_recovery, evaluate)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -9,6 +9,18 @@ from pathlib import Path
 
 from taskanchor.policy import Variant
 
+# TrainConfig fields the command line can override: (field, type, what it is)
+OVERRIDES = (
+    ("stage1_steps", int, "the number of stage-1 updates"),
+    ("stage2_steps", int, "the number of stage-2 updates"),
+    ("seed", int, "the training seed"),
+    ("lr", float, "the peak learning rate"),
+    ("flow_samples", int, "the (noise, tau) draws per chunk in the flow loss"),
+    ("recovery_rounds", int, "the rounds of recorded recovery data in stage 1"),
+    ("focus_fraction", float, "the share of each batch drawn where proprioception is ambiguous"),
+    ("state_dropout", float, "the share of training samples with no proprioception"),
+)
+
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
@@ -24,14 +36,22 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         type=Path,
         help="a stage-1 checkpoint (e.g. OUT/stage1 of an earlier run) to start stage 2 from",
     )
-    parser.add_argument("--quick", action="store_true", help="a smoke run of a few dozen steps")
-    parser.add_argument("--stage1-steps", type=int, help="override the number of stage-1 updates")
-    parser.add_argument("--stage2-steps", type=int, help="override the number of stage-2 updates")
-    parser.add_argument("--seed", type=int, help="override the training seed")
-    parser.add_argument("--lr", type=float, help="override the peak learning rate")
     parser.add_argument(
-        "--flow-samples", type=int, help="override the (noise, tau) draws per chunk in the loss"
+        "--recovery",
+        type=Path,
+        action="append",
+        default=[],
+        help="a recovery dataset (`taskanchor record-recovery`) for stage 1; repeatable",
     )
+    parser.add_argument(
+        "--init",
+        type=Path,
+        help="a stage-1 checkpoint to continue stage 1 from (a recovery round)",
+    )
+    parser.add_argument("--quick", action="store_true", help="a smoke run of a few dozen steps")
+    for field, kind, help_text in OVERRIDES:
+        flag = "--" + field.replace("_", "-")
+        parser.add_argument(flag, type=kind, dest=field, help=f"override {help_text}")
     parser.add_argument("--threads", type=int, help="torch threads (default: torch's choice)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     parser.set_defaults(func=run)
@@ -45,19 +65,19 @@ def run(args: argparse.Namespace) -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
     config = QUICK if args.quick else TrainConfig()
-    overrides = {
-        "stage1_steps": args.stage1_steps,
-        "stage2_steps": args.stage2_steps,
-        "seed": args.seed,
-        "lr": args.lr,
-        "flow_samples": args.flow_samples,
-    }
-    overrides = {k: v for k, v in overrides.items() if v is not None}
+    overrides = {f: getattr(args, f) for f, _, _ in OVERRIDES if getattr(args, f) is not None}
     if "stage2_steps" in overrides:
         overrides["adapter_warmup_steps"] = min(
             config.adapter_warmup_steps, overrides["stage2_steps"]
         )
-    config = dataclasses.replace(config, **overrides)
+    try:
+        config = dataclasses.replace(config, **overrides)
+    except ValueError as error:
+        raise SystemExit(f"taskanchor train: {error}") from None
+    if args.pretrained and (args.init or args.recovery):
+        raise SystemExit(
+            "taskanchor train: --pretrained skips stage 1; --init and --recovery apply to stage 1"
+        )
     result = train(
         args.data,
         Variant(args.variant),
@@ -65,6 +85,8 @@ def run(args: argparse.Namespace) -> int:
         config=config,
         pretrained=args.pretrained,
         progress=not args.no_progress,
+        recovery=args.recovery,
+        init=args.init,
     )
     summary = {"out": str(result.out), "wall_s": result.wall_s, "final": result.log[-1]}
     print(json.dumps(summary, indent=2))

@@ -1,5 +1,6 @@
 """Which frames a training update looks at. Tasks are drawn uniformly, so long tasks do not
-crowd out short ones; then an episode of that task; then frames or replanning steps."""
+crowd out short ones; then an episode of that task; then frames or replanning steps, uniformly
+or, for a `Focus` share of them, in proportion to per-frame weights (`training.focus`)."""
 
 from __future__ import annotations
 
@@ -8,6 +9,27 @@ from dataclasses import dataclass
 import numpy as np
 
 from taskanchor.training.data import DemoData
+
+
+@dataclass(frozen=True)
+class Focus:
+    """Draw `fraction` of the frames in proportion to `weights` (N,) within their episode."""
+
+    weights: np.ndarray
+    fraction: float
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.fraction <= 1.0:
+            raise ValueError(f"focus fraction must be in [0, 1], got {self.fraction}")
+        if np.any(self.weights < 0):
+            raise ValueError("focus weights must be >= 0")
+
+    def pick(self, rng: np.random.Generator, frames: np.ndarray) -> int:
+        """One of `frames`: by weight with probability `fraction`, else uniformly."""
+        w = self.weights[frames]
+        if rng.random() < self.fraction and w.sum() > 0:
+            return int(rng.choice(len(frames), p=w / w.sum()))
+        return int(rng.integers(len(frames)))
 
 
 @dataclass(frozen=True)
@@ -32,11 +54,21 @@ def _episodes(rng: np.random.Generator, data: DemoData, pool: np.ndarray, n: int
     return np.array([rng.choice(pool[data.episode_task[pool] == t]) for t in chosen])
 
 
-def sample_frames(rng: np.random.Generator, data: DemoData, pool: np.ndarray, n: int) -> np.ndarray:
+def sample_frames(
+    rng: np.random.Generator,
+    data: DemoData,
+    pool: np.ndarray,
+    n: int,
+    focus: Focus | None = None,
+) -> np.ndarray:
     """n frame indices: task uniform, then episode, then frame.  pool: episode ids to draw from"""
     episodes = _episodes(rng, data, pool, n)
     starts, lengths = data.offsets[episodes], data.offsets[episodes + 1] - data.offsets[episodes]
-    return starts + (rng.random(n) * lengths).astype(np.int64)
+    if focus is None:
+        return starts + (rng.random(n) * lengths).astype(np.int64)
+    return np.array(
+        [s + focus.pick(rng, np.arange(s, s + n_)) for s, n_ in zip(starts, lengths, strict=True)]
+    )
 
 
 def sample_episode_steps(
@@ -46,6 +78,7 @@ def sample_episode_steps(
     num_episodes: int,
     queries: int,
     memory_stride: int,
+    focus: Focus | None = None,
 ) -> EpisodeSteps:
     """Steps at a random phase and the memory stride (frames a replanning stride apart), as the
     server sees them; `queries` random steps of each episode are supervised."""
@@ -60,6 +93,9 @@ def sample_episode_steps(
     query = np.zeros((num_episodes, queries), np.int64)
     for i, s in enumerate(steps):
         frames[i, : len(s)], valid[i, : len(s)] = s, True
-        query[i] = rng.integers(len(s), size=queries)
+        if focus is None:
+            query[i] = rng.integers(len(s), size=queries)
+        else:
+            query[i] = [focus.pick(rng, s) for _ in range(queries)]
     samples = frames[np.arange(num_episodes)[:, None], query].reshape(-1)
     return EpisodeSteps(frames, valid, query, samples, episodes)

@@ -15,7 +15,15 @@ def _require(condition: bool, message: str) -> None:
 @dataclass(frozen=True)
 class TrainConfig:
     stage1_steps: int = 5000  # reactive pre-training: encoder + fusion + action head
+    recovery_rounds: int = 0  # stage-1 rounds of recovery data from the policy's own states
+    recovery_episodes: int = 100  # handover episodes per task and round
+    recovery_steps: int = 1500  # stage-1 updates after each round, on demos + recovery data
+    recovery_seed_start: int = 20_000  # apart from the demonstrations' and evaluation's seeds
+    max_handover_calls: int = 10  # the policy runs 1..N executed chunks before the handover
     stage2_steps: int = 1000  # post-training on frozen visual features (every variant)
+    focus_fraction: float = 0.0  # share of each batch drawn by proprio ambiguity (focus.py)
+    focus_neighbours: int = 16  # nearest frames in state that the ambiguity compares with
+    state_dropout: float = 0.0  # share of training samples whose proprioception is blanked
     adapter_warmup_steps: int = 200  # first stage-2 updates train only the adapter
     batch_size: int = 64  # samples per update (stage 2: episodes x queries)
     queries_per_episode: int = 8  # stage 2: replanning steps supervised per sampled episode
@@ -35,6 +43,14 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         _require(self.stage1_steps >= 0 and self.stage2_steps >= 1, "step counts must be positive")
+        _require(
+            self.recovery_rounds >= 0 and self.recovery_episodes >= 1 and self.recovery_steps >= 1,
+            "recovery rounds must be >= 0, their episodes and updates >= 1",
+        )
+        _require(self.max_handover_calls >= 1, "max_handover_calls must be >= 1")
+        _require(0.0 <= self.focus_fraction <= 1.0, "focus_fraction must be in [0, 1]")
+        _require(self.focus_neighbours >= 1, "focus_neighbours must be >= 1")
+        _require(0.0 <= self.state_dropout < 1.0, "state_dropout must be in [0, 1)")
         _require(0 <= self.adapter_warmup_steps <= self.stage2_steps, "warm-up must fit in stage 2")
         _require(self.batch_size >= 1 and self.queries_per_episode >= 1, "batch sizes must be >= 1")
         _require(
@@ -67,6 +83,9 @@ QUICK = TrainConfig(
     queries_per_episode=4,
     lr=1e-3,
     lr_warmup_steps=5,
+    recovery_episodes=1,
+    recovery_steps=20,
+    max_handover_calls=2,
     log_every=10,
     val_fraction=0.0,
 )

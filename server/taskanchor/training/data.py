@@ -65,6 +65,36 @@ class DemoData:
         return np.sort(np.array(train, dtype=np.int64)), np.sort(np.array(val, dtype=np.int64))
 
 
+def concatenate(parts: Sequence[DemoData]) -> DemoData:
+    """Several datasets as one, episodes in order; tasks are matched by their instruction."""
+    first = parts[0]
+    if any(p.cameras != first.cameras or p.frame_stride != first.frame_stride for p in parts):
+        raise ValueError("datasets differ in cameras or frame stride; they cannot be combined")
+    instructions = list(first.instructions)
+    for part in parts[1:]:
+        instructions += [t for t in part.instructions if t not in instructions]
+    tasks = [
+        np.array([instructions.index(part.instructions[t]) for t in part.episode_task], np.int64)
+        for part in parts
+    ]
+    starts = np.cumsum([0] + [p.num_frames for p in parts[:-1]])
+    return DemoData(
+        images=np.concatenate([p.images for p in parts]),
+        state=np.concatenate([p.state for p in parts]),
+        chunks=np.concatenate([p.chunks for p in parts]),
+        milestone=np.concatenate([p.milestone for p in parts]),
+        coordinate=np.concatenate([p.coordinate for p in parts]),
+        offsets=np.concatenate(
+            [np.zeros(1, np.int64)]
+            + [p.offsets[1:] + s for p, s in zip(parts, starts, strict=True)]
+        ),
+        episode_task=np.concatenate(tasks),
+        instructions=tuple(instructions),
+        cameras=first.cameras,
+        frame_stride=first.frame_stride,
+    )
+
+
 def action_chunks(actions: np.ndarray, starts: np.ndarray, horizon: int) -> np.ndarray:
     """actions[t : t + H] for every start t, the last action repeated past the episode's end.
 

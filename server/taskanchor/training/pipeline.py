@@ -6,18 +6,27 @@ adds the adapter (variants other than `reactive`), trains only the adapter for a
 adapter + fusion + action head with L = L_act + lambda_coord * L_coord, the prompt built from
 the ground-truth coordinate p* (teacher forcing). `reactive` gets the same stage-2 budget on
 fusion + action head alone.
+
+Stage 1 can also learn from recovery demonstrations (`recovery`: datasets of
+`taskanchor record-recovery`, where the expert takes over from a policy's states) and can start
+from an earlier stage-1 checkpoint (`init`), which is how a recovery round continues a run.
+Stage 2 sees the demonstrations only: a recovery episode begins at its handover, so the memory
+of its earlier frames is missing.
 """
 
 from __future__ import annotations
 
+import shutil
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 import torch.nn.functional as F
+from tqdm import tqdm
 
 from taskanchor.adapter import build_prompt
 from taskanchor.backbone import BackboneConfig
@@ -30,10 +39,11 @@ from taskanchor.policy import (
     save_checkpoint,
     small_adapter_config,
 )
-from taskanchor.training.batches import sample_episode_steps, sample_frames
+from taskanchor.training.batches import Focus, sample_episode_steps, sample_frames
 from taskanchor.training.config import TrainConfig
-from taskanchor.training.data import DemoData, load_demos
+from taskanchor.training.data import DemoData, concatenate, load_demos
 from taskanchor.training.features import encode_all
+from taskanchor.training.focus import ambiguity
 from taskanchor.training.loop import optimise
 from taskanchor.training.reconstruction import GridDecoder, reconstruction_loss
 
@@ -55,11 +65,18 @@ class _Batches:
     def __init__(self, data: DemoData, policy: VLAPolicy) -> None:
         self.data, self.policy = data, policy
 
-    def targets(self, frames: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+    def targets(
+        self, frames: np.ndarray, rng: np.random.Generator | None = None, drop: float = 0.0
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Normalized states and chunks; with `rng`, a `drop` share of the states is blanked
+        (the mean state) so that the images, not the gripper's pose, must tell the motion."""
         norm = self.policy.normalizer
         raw_state = torch.from_numpy(self.data.state[frames])
         chunk = norm.action(torch.from_numpy(self.data.chunks[frames]), raw_state)
-        return norm.state(raw_state), chunk
+        state = norm.state(raw_state)
+        if rng is not None and drop > 0:
+            state[torch.from_numpy(rng.random(len(frames)) < drop)] = 0.0
+        return state, chunk
 
     def prompts(self, frames: np.ndarray, with_coordinate: bool) -> list[str]:
         texts = self.data.instructions_of(frames)
@@ -78,7 +95,13 @@ def train(
     config: TrainConfig | None = None,
     pretrained: Path | None = None,
     progress: bool = True,
+    recovery: Sequence[Path] = (),
+    init: Path | None = None,
 ) -> TrainResult:
+    """`pretrained`: skip stage 1 and start stage 2 from this stage-1 checkpoint.
+    `init`: start stage 1 from this stage-1 checkpoint; `recovery`: extra stage-1 datasets."""
+    if pretrained and (init or recovery):
+        raise ValueError("pretrained skips stage 1; init and recovery only apply to stage 1")
     config = config or TrainConfig()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -87,10 +110,12 @@ def train(
     wall: dict[str, float] = {}
     t = time.perf_counter()
     reference = load_checkpoint(pretrained) if pretrained else None
-    backbone_config = reference.backbone.config if reference else BackboneConfig()
-    data = load_demos(
-        data_dir, backbone_config.cameras, backbone_config.horizon, config.frame_stride, progress
+    start = load_checkpoint(init) if init else None
+    backbone_config = next(
+        (p.backbone.config for p in (reference, start) if p is not None), BackboneConfig()
     )
+    data = _load(data_dir, backbone_config, config, progress)
+    extra = [_load(root, backbone_config, config, progress) for root in recovery]
     wall["load_data"] = time.perf_counter() - t
     train_ids, val_ids = data.split(config.val_fraction, config.seed)
     if not len(val_ids):  # nothing held out (--quick): validate on a fixed batch of training data
@@ -99,12 +124,27 @@ def train(
 
     t = time.perf_counter()
     if reference is None:
-        reference, rows = _stage1(data, backbone_config, train_ids, val_ids, config, out, progress)
-        log += rows
-        save_checkpoint(
-            reference, out / STAGE1_DIR, training=_provenance(data_dir, data, config, "stage 1")
+        run = _stage1_rounds(
+            data,
+            extra,
+            list(recovery),
+            backbone_config,
+            (train_ids, val_ids),
+            config,
+            out,
+            progress,
+            start,
         )
-    wall["stage1"] = time.perf_counter() - t
+        reference, log = run.policy, log + run.log
+        provenance = _provenance(data_dir, data, config, "stage 1")
+        provenance.update(
+            recovery=[str(r) for r in run.recovery],
+            recovery_episodes=run.recovery_episodes,
+            init=str(init) if init else None,
+        )
+        save_checkpoint(reference, out / STAGE1_DIR, training=provenance)
+        wall["record_recovery"] = run.record_s
+    wall["stage1"] = time.perf_counter() - t - wall.get("record_recovery", 0.0)
 
     t = time.perf_counter()
     features = encode_all(reference.backbone, data.images, progress=progress)
@@ -126,6 +166,67 @@ def train(
 # ---- stage 1 --------------------------------------------------------------------------------
 
 
+@dataclass(frozen=True)
+class _Stage1Run:
+    policy: VLAPolicy
+    log: list[dict[str, float]]
+    recovery: list[Path]  # the recovery datasets stage 1 trained on, given and recorded
+    recovery_episodes: int
+    record_s: float  # wall time spent recording recovery episodes
+
+
+def _stage1_rounds(
+    data: DemoData,
+    extra: list[DemoData],
+    recovery: list[Path],
+    backbone_config: BackboneConfig,
+    split: tuple[np.ndarray, np.ndarray],
+    config: TrainConfig,
+    out: Path,
+    progress: bool,
+    start: VLAPolicy | None,
+) -> _Stage1Run:
+    """Stage 1 on the demonstrations (and given recovery data), then `recovery_rounds` rounds:
+    record handover episodes from the current policy's states (OUT/recovery-R), continue."""
+    from taskanchor.training.recovery import RecoveryConfig, record_recovery
+    from taskanchor_sim.tasks import TASKS
+
+    train_ids, val_ids = split
+    record_s = 0.0
+
+    def run(policy: VLAPolicy | None, steps: int, name: str):
+        both = concatenate([data, *extra]) if extra else data
+        ids = np.concatenate([train_ids, np.arange(data.num_episodes, both.num_episodes)])
+        return _stage1(
+            both, backbone_config, ids, val_ids, config, out, progress, policy, steps, name
+        )
+
+    policy, log = run(start, config.stage1_steps, "stage1")
+    tasks = [t for t in TASKS if TASKS[t].instruction in data.instructions]
+    for r in range(1, config.recovery_rounds + 1):
+        folder = out / f"recovery-{r}"
+        shutil.rmtree(folder, ignore_errors=True)  # a rerun into the same OUT records afresh
+        seed_start = config.recovery_seed_start + (r - 1) * config.recovery_episodes
+        t = time.perf_counter()
+        summary = record_recovery(
+            policy,
+            tasks,
+            config.recovery_episodes,
+            seed_start,
+            folder,
+            RecoveryConfig(max_handover_calls=config.max_handover_calls),
+            progress,
+        )
+        tqdm.write(f"[recovery {r}] {sum(summary.written.values())} episodes in {folder}")
+        extra = [*extra, _load(folder, backbone_config, config, progress)]
+        recovery = [*recovery, folder]
+        record_s += time.perf_counter() - t
+        policy, rows = run(policy, config.recovery_steps, f"stage1-recovery{r}")
+        log += rows
+    episodes = sum(e.num_episodes for e in extra)
+    return _Stage1Run(policy, log, recovery, episodes, record_s)
+
+
 def _stage1(
     data: DemoData,
     backbone_config: BackboneConfig,
@@ -134,10 +235,18 @@ def _stage1(
     config: TrainConfig,
     out: Path,
     progress: bool,
+    start: VLAPolicy | None,
+    steps: int,
+    name: str,
 ) -> tuple[VLAPolicy, list[dict[str, float]]]:
-    backbone_config = BackboneConfig.from_dict(
-        {**backbone_config.to_dict(), "vocabulary": vocabulary_of(data.instructions)}
-    )
+    if start is not None and start.variant is not Variant.REACTIVE:
+        raise ValueError(f"init must be a stage-1 (reactive) checkpoint, got {start.variant.value}")
+    if start is None:
+        backbone_config = BackboneConfig.from_dict(
+            {**backbone_config.to_dict(), "vocabulary": vocabulary_of(data.instructions)}
+        )
+    else:
+        backbone_config = start.backbone.config
     policy = build_policy(
         Variant.REACTIVE,
         backbone_config,
@@ -146,15 +255,21 @@ def _stage1(
         trained=True,
         description="stage 1: the reactive VLA trained on every task's demonstrations",
     )
-    policy.normalizer.fit(torch.from_numpy(data.state), torch.from_numpy(data.chunks))
+    if start is None:
+        policy.normalizer.fit(torch.from_numpy(data.state), torch.from_numpy(data.chunks))
+    else:  # continue the earlier run: same weights, same normalisation
+        policy.backbone.load_state_dict(start.backbone.state_dict())
+        policy.normalizer.load_state_dict(start.normalizer.state_dict())
     decoder = GridDecoder(backbone_config)
     backbone, batches = policy.backbone.train(), _Batches(data, policy)
     rng, generator = np.random.default_rng(config.seed), torch.Generator().manual_seed(config.seed)
 
+    focus = _focus(data, config)
+
     def step(_: int) -> dict[str, torch.Tensor]:
-        frames = sample_frames(rng, data, train_ids, config.batch_size)
+        frames = sample_frames(rng, data, train_ids, config.batch_size, focus)
         images = torch.from_numpy(data.images[frames])
-        state, chunk = batches.targets(frames)
+        state, chunk = batches.targets(frames, rng, config.state_dropout)
         X = backbone.encode_images(images)
         action_loss = backbone.action_loss(
             X, batches.prompts(frames, False), state, chunk, generator, config.flow_samples
@@ -182,9 +297,9 @@ def _stage1(
     rows = optimise(
         params,
         step,
-        config.stage1_steps,
+        steps,
         config,
-        "stage1",
+        name,
         out / LOG_FILE,
         validate if len(val_frames) else None,
         progress,
@@ -236,7 +351,7 @@ def _stage2(
         k = config.flow_samples if train else 1
         if adapter is None:
             frames = frames_or_steps
-            state, chunk = batches.targets(frames)
+            state, chunk = batches.targets(frames, rng if train else None, config.state_dropout)
             X = features[frames].float()
             loss = backbone.action_loss(X, batches.prompts(frames, False), state, chunk, g, k)
             return {"loss": loss, "action_loss": loss}
@@ -247,7 +362,7 @@ def _stage2(
             torch.from_numpy(steps.query),
         )
         X = out_.X_tilde if variant.uses_residual else features[steps.samples].float()
-        state, chunk = batches.targets(steps.samples)
+        state, chunk = batches.targets(steps.samples, rng if train else None, config.state_dropout)
         prompts = batches.prompts(steps.samples, variant.uses_coordinate)  # teacher forcing: p*
         action_loss = backbone.action_loss(X, prompts, state, chunk, g, k)
         coord_loss = F.mse_loss(out_.p, torch.from_numpy(data.coordinate[steps.samples]))
@@ -261,18 +376,20 @@ def _stage2(
             .detach(),
         }
 
-    def sample(r: np.random.Generator, pool: np.ndarray):
+    focus = _focus(data, config)
+
+    def sample(r: np.random.Generator, pool: np.ndarray, focus: Focus | None = None):
         if adapter is None:
-            return sample_frames(r, data, pool, config.batch_size)
+            return sample_frames(r, data, pool, config.batch_size, focus)
         return sample_episode_steps(
-            r, data, pool, episodes, config.queries_per_episode, config.memory_stride
+            r, data, pool, episodes, config.queries_per_episode, config.memory_stride, focus
         )
 
     def step(i: int) -> dict[str, torch.Tensor]:
         warming_up = adapter is not None and i < config.adapter_warmup_steps
         for p in downstream:
             p.requires_grad_(not warming_up)
-        return losses(sample(rng, train_ids), train=True)
+        return losses(sample(rng, train_ids, focus), train=True)
 
     val_batch = sample(np.random.default_rng(12345), val_ids) if len(val_ids) else None
     modules = [m for m in (backbone, adapter) if m is not None]
@@ -299,6 +416,17 @@ def _stage2(
         validate if val_batch is not None else None,
         progress,
     )
+
+
+def _focus(data: DemoData, config: TrainConfig) -> Focus | None:
+    """Frames drawn in proportion to the squared error of a proprioception-only guess."""
+    if config.focus_fraction == 0:
+        return None
+    return Focus(ambiguity(data, config.focus_neighbours) ** 2, config.focus_fraction)
+
+
+def _load(root: Path, backbone: BackboneConfig, config: TrainConfig, progress: bool) -> DemoData:
+    return load_demos(root, backbone.cameras, backbone.horizon, config.frame_stride, progress)
 
 
 def _validation_frames(data: DemoData, val_ids: np.ndarray, config: TrainConfig) -> np.ndarray:

@@ -17,11 +17,9 @@ from typing import Any
 from tqdm import tqdm
 
 from taskanchor_sim.dataset import DatasetWriter
-from taskanchor_sim.env import CONTROL_HZ
+from taskanchor_sim.env import CONTROL_HZ, ROBOT_TYPE
 from taskanchor_sim.rollout import run_expert_episode
 from taskanchor_sim.tasks import TASKS
-
-ROBOT_TYPE = "taskanchor_mocap_gripper"
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:

@@ -1,7 +1,7 @@
 import numpy as np
 
 from taskanchor.training.batches import sample_episode_steps, sample_frames
-from taskanchor.training.data import action_chunks, load_demos
+from taskanchor.training.data import action_chunks, concatenate, load_demos
 
 
 def test_action_chunks_repeat_the_last_action_past_the_end():
@@ -42,3 +42,22 @@ def test_episode_steps_sit_a_replanning_stride_apart(demos):
     np.testing.assert_array_equal(steps.samples[:3], steps.frames[0][steps.query[0]])
     frames = sample_frames(rng, data, np.array([2]), 50)
     assert np.all(data.episode_of(frames) == 2)
+
+
+def test_concatenated_datasets_keep_episodes_and_match_tasks_by_instruction(demos, tmp_path):
+    from taskanchor_sim.cli import main as sim
+
+    single = tmp_path / "one"
+    assert sim(["record", "--task", "Checkout", "--episodes", "1", "--out", str(single)]) == 0
+    load = lambda root: load_demos(root, ("main", "wrist"), 20, 2, progress=False)  # noqa: E731
+    data, extra = load(demos), load(single)
+    both = concatenate([data, extra])
+    assert both.num_episodes == data.num_episodes + 1
+    assert both.num_frames == data.num_frames + extra.num_frames
+    assert both.instructions == data.instructions
+    last = both.num_episodes - 1
+    assert both.instructions[both.episode_task[last]] == extra.instructions[0]
+    frames = np.arange(both.offsets[last], both.offsets[last + 1])
+    np.testing.assert_array_equal(both.images[frames], extra.images)
+    np.testing.assert_array_equal(both.chunks[frames], extra.chunks)
+    assert set(both.episode_of(frames)) == {last}

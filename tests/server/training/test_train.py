@@ -1,10 +1,13 @@
+import dataclasses
 import json
 import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 from taskanchor.policy import PolicyInput, load_checkpoint
+from taskanchor_sim.dataset import LeRobotDataset
 
 
 def _rows(log, stage):
@@ -22,6 +25,10 @@ def test_quick_training_lowers_the_loss_and_writes_a_loadable_checkpoint(demos, 
         "--quick",
         "--flow-samples",
         "2",
+        "--focus-fraction",
+        "0.5",
+        "--state-dropout",
+        "0.2",
         "--no-progress",
         "--threads",
         "1",
@@ -37,7 +44,9 @@ def test_quick_training_lowers_the_loss_and_writes_a_loadable_checkpoint(demos, 
     assert stage2[-1]["val_coord_loss"] < stage2[0]["val_coord_loss"]
 
     recorded = json.loads((out / "config.json").read_text())["training"]["config"]
-    assert recorded["flow_samples"] == 2  # the override reached the run and its provenance
+    # the overrides reached the run and its provenance
+    assert (recorded["flow_samples"], recorded["focus_fraction"]) == (2, 0.5)
+    assert recorded["state_dropout"] == 0.2
 
     policy = load_checkpoint(out)
     assert policy.metadata.trained and policy.metadata.variant == "taskanchor"
@@ -51,3 +60,42 @@ def test_quick_training_lowers_the_loss_and_writes_a_loadable_checkpoint(demos, 
     )
     (reply,) = policy.act_batch([inputs])
     assert reply.actions.shape == (20, 5) and 0 < reply.coordinate < 1 and reply.memory_frames == 1
+
+
+def test_a_recovery_round_continues_stage_one_on_demonstrations_and_recovery_data(demos, tmp_path):
+    from taskanchor.policy import Variant
+    from taskanchor.training import QUICK, train
+
+    config = dataclasses.replace(QUICK, recovery_rounds=1)
+    first = train(demos, Variant.REACTIVE, tmp_path / "first", config, progress=False)
+    stages = {row["stage"] for row in first.log}
+    assert {"stage1", "stage1-recovery1", "stage2-reactive"} <= stages
+    recorded = first.out / "recovery-1"
+    provenance = json.loads((first.out / "stage1" / "config.json").read_text())["training"]
+    assert provenance["recovery"] == [str(recorded)]
+    assert provenance["recovery_episodes"] >= 4  # of 8 handovers, one per task
+    assert first.wall_s["record_recovery"] > 0
+
+    again = train(
+        demos,
+        Variant.REACTIVE,
+        tmp_path / "second",
+        QUICK,
+        progress=False,
+        recovery=[recorded],
+        init=first.out / "stage1",
+    )
+    provenance = json.loads((again.out / "stage1" / "config.json").read_text())["training"]
+    assert provenance["init"] == str(first.out / "stage1")
+    assert provenance["episodes"] == 8
+    assert provenance["recovery_episodes"] == LeRobotDataset(recorded).num_episodes
+    start = load_checkpoint(first.out / "stage1")
+    # the run started from the earlier weights and normalisation, and moved on from them
+    np.testing.assert_array_equal(
+        again.policy.normalizer.state_dict()["action_mean"],
+        start.normalizer.state_dict()["action_mean"],
+    )
+    before, after = start.backbone.state_dict(), again.policy.backbone.state_dict()
+    assert any(not np.array_equal(before[k], after[k]) for k in before)
+    with pytest.raises(ValueError, match="pretrained skips stage 1"):
+        train(demos, Variant.REACTIVE, tmp_path / "x", QUICK, pretrained=recorded, init=recorded)

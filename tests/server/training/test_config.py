@@ -1,0 +1,32 @@
+"""Training hyper-parameters refuse values that cannot train."""
+
+from __future__ import annotations
+
+import pytest
+
+from taskanchor.training import TrainConfig
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "message"),
+    [
+        ("stage2_steps", 0, "step counts"),
+        ("adapter_warmup_steps", 2000, "warm-up"),
+        ("batch_size", 60, "multiple of queries"),
+        ("recovery_rounds", -1, "recovery rounds"),
+        ("recovery_steps", 0, "recovery rounds"),
+        ("max_handover_calls", 0, "max_handover_calls"),
+        ("focus_fraction", 1.5, "focus_fraction"),
+        ("focus_neighbours", 0, "focus_neighbours"),
+        ("state_dropout", 1.0, "state_dropout"),
+        ("replan_stride", 9, "multiple of frame_stride"),
+    ],
+)
+def test_a_bad_value_is_refused_with_its_name(field, value, message):
+    with pytest.raises(ValueError, match=message):
+        TrainConfig(**{field: value})
+
+
+def test_the_defaults_are_valid_and_round_trip_to_a_dict():
+    config = TrainConfig()
+    assert TrainConfig(**{**config.to_dict(), "betas": tuple(config.betas)}) == config
