@@ -21,7 +21,7 @@ from taskanchor.evaluation import InProcessSession
 from taskanchor.policy import Policy
 from taskanchor_client.runtime import ExecutionProtocol, executed_prefix
 from taskanchor_sim.dataset import DatasetWriter
-from taskanchor_sim.env import CONTROL_HZ, ROBOT_TYPE
+from taskanchor_sim.env import CONTROL_HZ, ROBOT_TYPE, TaskEnv
 from taskanchor_sim.rollout import make_env, run_handover_episode
 from taskanchor_sim.tasks import TASKS
 
@@ -33,7 +33,6 @@ class RecoveryConfig:
     """max_handover_calls: the policy runs 1..max executed chunks (uniform) before the handover."""
 
     max_handover_calls: int = 10
-    image_size: int = 96
 
     def __post_init__(self) -> None:
         if self.max_handover_calls < 1:
@@ -43,7 +42,7 @@ class RecoveryConfig:
 @dataclass(frozen=True)
 class RecoverySummary:
     written: dict[str, int]  # task -> episodes written
-    failed: dict[str, int]  # task -> episodes the expert did not finish after the handover
+    failed: dict[str, int]  # task -> episodes that failed, before or after the handover
 
     def __str__(self) -> str:
         lines = [
@@ -81,31 +80,34 @@ def record_recovery(
     written = {t: 0 for t in tasks}
     failed = {t: 0 for t in tasks}
     jobs = [(t, seed_start + i) for t in tasks for i in range(episodes)]
-    envs = {}
-    with (
-        DatasetWriter(out, fps=CONTROL_HZ, robot_type=ROBOT_TYPE) as writer,
-        tqdm(
-            jobs, desc="recovery", unit="episode", disable=not progress, dynamic_ncols=True
-        ) as bar,
-    ):
-        for task, seed in bar:
-            env = envs.setdefault(task, make_env(task, config.image_size))
-            session = InProcessSession(policy, TASKS[task].instruction, seed)
+    size = meta.cameras[0].height  # the policy's camera size is what the env renders
+    envs: dict[str, TaskEnv] = {}
+    try:
+        with (
+            DatasetWriter(out, fps=CONTROL_HZ, robot_type=ROBOT_TYPE) as writer,
+            tqdm(
+                jobs, desc="recovery", unit="episode", disable=not progress, dynamic_ncols=True
+            ) as bar,
+        ):
+            for task, seed in bar:
+                if task not in envs:
+                    envs[task] = make_env(task, size)
+                session = InProcessSession(policy, TASKS[task].instruction, seed)
 
-            def drive(observation: dict, session: InProcessSession = session) -> np.ndarray:
-                return executed_prefix(protocol, session.act(observation))
+                def drive(observation: dict, session: InProcessSession = session) -> np.ndarray:
+                    return executed_prefix(protocol, session.act(observation))
 
-            episode = run_handover_episode(
-                task, seed, drive, handover_step(seed, protocol, config), env=env
-            )
-            session.close()
-            if not (episode.result.success and episode.frames):
-                failed[task] += 1
-                continue
-            frames = [frame | {"success": True} for frame in episode.frames]
-            writer.add_episode(task=TASKS[task].instruction, frames=frames)
-            written[task] += 1
-            bar.set_postfix(written=sum(written.values()))
-    for env in envs.values():
-        env.close()
+                handover = handover_step(seed, protocol, config)
+                episode = run_handover_episode(task, seed, drive, handover, env=envs[task])
+                session.close()
+                if not (episode.result.success and episode.frames):
+                    failed[task] += 1
+                    continue
+                frames = [frame | {"success": True} for frame in episode.frames]
+                writer.add_episode(task=TASKS[task].instruction, frames=frames)
+                written[task] += 1
+                bar.set_postfix(written=sum(written.values()))
+    finally:
+        for env in envs.values():
+            env.close()
     return RecoverySummary(written, failed)
