@@ -107,14 +107,23 @@ def _init_worker(target: ServerTarget, protocol: ExecutionProtocol, stop: Event)
 
 @contextmanager
 def _sigint_held() -> Iterator[None]:
-    """SIGINT blocked in this thread for the block, so a Ctrl-C meanwhile is raised on leaving
-    it (or at once, if another thread takes it), never lost. Processes spawned meanwhile inherit
-    the block: a Ctrl-C during their start-up imports prints no traceback from them."""
+    """A Ctrl-C during the block is raised on leaving it, never inside it and never lost.
+
+    SIGINT is blocked in this thread, so processes spawned meanwhile inherit the block (a
+    Ctrl-C during their start-up imports prints no traceback from them); and the Python handler
+    only records it, since another thread of this process (tqdm's monitor) may take the signal,
+    and an interrupt in the middle of starting a worker would leave it reading half its start-up
+    data (an EOFError traceback after our message)."""
+    taken: list[int] = []
+    handler = signal.signal(signal.SIGINT, lambda number, _: taken.append(number))
     previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
     try:
         yield
     finally:
         signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+        signal.signal(signal.SIGINT, handler)
+    if taken:
+        raise KeyboardInterrupt
 
 
 def _run_one(job: EvalJob) -> tuple[EvalJob, EpisodeOutcome]:
