@@ -14,11 +14,10 @@ from typing import Any
 
 import numpy as np
 
-from taskanchor.evaluation import InProcessSession
+from taskanchor.evaluation import InProcessSession, execution_protocol
 from taskanchor.policy import Policy, PolicyInput
 from taskanchor.serving.service import step_noise_seed
 from taskanchor.training.data import action_chunks
-from taskanchor_client.runtime import ExecutionProtocol
 from taskanchor_client.types import ActResult
 from taskanchor_sim.evaluation import run_episode
 from taskanchor_sim.rollout import make_env, run_expert_episode
@@ -67,10 +66,7 @@ def policy_driven(
     policy: Policy, tasks: list[str], episodes: int, seed_start: int
 ) -> list[list[DecisionPoint]]:
     """Run in-process episodes; keep every call's request (memory before the call) and labels."""
-    meta = policy.metadata
-    protocol = ExecutionProtocol(
-        meta.prediction_horizon, meta.execution_horizon, meta.replanning_horizon
-    )
+    protocol = execution_protocol(policy)
     recorded = []
     for task in tasks:
         env = make_env(task)

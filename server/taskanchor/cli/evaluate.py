@@ -36,9 +36,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     import torch
 
-    from taskanchor.evaluation import in_process_opener
+    from taskanchor.evaluation import execution_protocol, in_process_opener
     from taskanchor.policy import load_policy
-    from taskanchor_client.runtime import ExecutionProtocol
     from taskanchor_sim.evaluation import (
         build_results,
         collect,
@@ -53,9 +52,7 @@ def run(args: argparse.Namespace) -> int:
         torch.set_num_threads(args.threads)
     policy = load_policy(args.checkpoint, memory_path=args.memory_path)
     meta = policy.metadata
-    protocol = ExecutionProtocol(
-        meta.prediction_horizon, meta.execution_horizon, meta.replanning_horizon
-    )
+    protocol = execution_protocol(policy)
     tasks = list(TASKS) if args.task == "all" else [args.task]
     jobs = plan_jobs(tasks, args.episodes, args.seed_start, args.video_episodes if args.out else 0)
     outcomes, wall_s = collect(

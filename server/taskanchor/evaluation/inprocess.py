@@ -16,7 +16,16 @@ import numpy as np
 
 from taskanchor.policy import Policy, PolicyInput
 from taskanchor.serving.service import step_noise_seed
+from taskanchor_client.runtime import ExecutionProtocol
 from taskanchor_client.types import ActResult
+
+
+def execution_protocol(policy: Policy) -> ExecutionProtocol:
+    """The chunk protocol a policy's metadata declares (what the server tells its clients)."""
+    meta = policy.metadata
+    return ExecutionProtocol(
+        meta.prediction_horizon, meta.execution_horizon, meta.replanning_horizon
+    )
 
 
 class InProcessSession:

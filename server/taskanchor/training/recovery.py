@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from taskanchor.evaluation import InProcessSession
+from taskanchor.evaluation import InProcessSession, execution_protocol
 from taskanchor.policy import Policy
 from taskanchor_client.runtime import ExecutionProtocol, executed_prefix
 from taskanchor_sim.dataset import DatasetWriter
@@ -74,9 +74,7 @@ def record_recovery(
     if unknown:
         raise ValueError(f"unknown task {unknown[0]!r}; known tasks: {', '.join(TASKS)}")
     meta = policy.metadata
-    protocol = ExecutionProtocol(
-        meta.prediction_horizon, meta.execution_horizon, meta.replanning_horizon
-    )
+    protocol = execution_protocol(policy)
     written = {t: 0 for t in tasks}
     failed = {t: 0 for t in tasks}
     jobs = [(t, seed_start + i) for t in tasks for i in range(episodes)]
