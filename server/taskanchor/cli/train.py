@@ -18,7 +18,8 @@ OVERRIDES = (
     ("flow_samples", int, "the (noise, tau) draws per chunk in the flow loss"),
     ("recovery_rounds", int, "the rounds of recorded recovery data in stage 1"),
     ("focus_fraction", float, "the share of each batch drawn where proprioception is ambiguous"),
-    ("state_dropout", float, "the share of training samples with no proprioception"),
+    ("state_dropout", float, "the share of stage-1 samples with no proprioception, until..."),
+    ("pose_steps", int, "...the last stage-1 updates, which always see the pose"),
 )
 
 

@@ -80,13 +80,12 @@ def sample_episode_steps(
     memory_stride: int,
     focus: Focus | None = None,
 ) -> EpisodeSteps:
-    """Steps at a random phase and the memory stride (frames a replanning stride apart), as the
-    server sees them; `queries` random steps of each episode are supervised."""
+    """Steps from the episode's first frame at the memory stride (frames a replanning stride
+    apart), as the server sees them; `queries` random steps of each episode are supervised.
+    Steps start at frame 0 as served: a random start blurs the time the memory tells by up to
+    a stride, and the policy then left the hold of the cue tasks early (suite-notes.md)."""
     episodes = _episodes(rng, data, pool, num_episodes)
-    steps = []
-    for e in episodes:
-        phase = int(rng.integers(min(memory_stride, data.episode_length(e))))
-        steps.append(np.arange(data.offsets[e] + phase, data.offsets[e + 1], memory_stride))
+    steps = [np.arange(data.offsets[e], data.offsets[e + 1], memory_stride) for e in episodes]
     longest = max(len(s) for s in steps)
     frames = np.zeros((num_episodes, longest), np.int64)
     valid = np.zeros((num_episodes, longest), bool)

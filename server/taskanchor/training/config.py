@@ -14,7 +14,9 @@ def _require(condition: bool, message: str) -> None:
 
 @dataclass(frozen=True)
 class TrainConfig:
-    stage1_steps: int = 5000  # reactive pre-training: encoder + fusion + action head
+    stage1_steps: int = 5500  # reactive pre-training: encoder + fusion + action head
+    state_dropout: float = 0.5  # stage 1: share of samples whose proprioception is blanked...
+    pose_steps: int = 1500  # ...except in its last updates (a fresh schedule), pose always given
     recovery_rounds: int = 0  # stage-1 rounds of recovery data from the policy's own states
     recovery_episodes: int = 100  # handover episodes per task and round
     recovery_steps: int = 1500  # stage-1 updates after each round, on demos + recovery data
@@ -23,7 +25,6 @@ class TrainConfig:
     stage2_steps: int = 1000  # post-training on frozen visual features (every variant)
     focus_fraction: float = 0.0  # share of each batch drawn by proprio ambiguity (focus.py)
     focus_neighbours: int = 16  # nearest frames in state that the ambiguity compares with
-    state_dropout: float = 0.0  # share of training samples whose proprioception is blanked
     adapter_warmup_steps: int = 200  # first stage-2 updates train only the adapter
     batch_size: int = 64  # samples per update (stage 2: episodes x queries)
     queries_per_episode: int = 8  # stage 2: replanning steps supervised per sampled episode
@@ -51,6 +52,7 @@ class TrainConfig:
         _require(0.0 <= self.focus_fraction <= 1.0, "focus_fraction must be in [0, 1]")
         _require(self.focus_neighbours >= 1, "focus_neighbours must be >= 1")
         _require(0.0 <= self.state_dropout < 1.0, "state_dropout must be in [0, 1)")
+        _require(self.pose_steps >= 0, "pose_steps must be >= 0")
         _require(0 <= self.adapter_warmup_steps <= self.stage2_steps, "warm-up must fit in stage 2")
         _require(self.batch_size >= 1 and self.queries_per_episode >= 1, "batch sizes must be >= 1")
         _require(
@@ -77,6 +79,7 @@ class TrainConfig:
 
 QUICK = TrainConfig(
     stage1_steps=40,
+    pose_steps=20,
     stage2_steps=40,
     adapter_warmup_steps=10,
     batch_size=16,

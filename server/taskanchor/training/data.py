@@ -43,9 +43,6 @@ class DemoData:
     def num_frames(self) -> int:
         return int(self.offsets[-1])
 
-    def episode_length(self, episode: int) -> int:
-        return int(self.offsets[episode + 1] - self.offsets[episode])
-
     def episode_of(self, frames: np.ndarray) -> np.ndarray:
         """The episode id of each frame index."""
         return np.searchsorted(self.offsets, frames, side="right") - 1

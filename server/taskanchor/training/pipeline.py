@@ -1,11 +1,13 @@
 """The two training stages of SPEC.md section 5, end to end: demonstrations -> checkpoint.
 
 Stage 1 trains the reactive VLA (encoder, fusion, flow head) on every task's demonstrations:
-the "pretrained VLA" and the baseline. Stage 2 freezes the encoder and caches its features,
-adds the adapter (variants other than `reactive`), trains only the adapter for a warm-up, then
-adapter + fusion + action head with L = L_act + lambda_coord * L_coord, the prompt built from
-the ground-truth coordinate p* (teacher forcing). `reactive` gets the same stage-2 budget on
-fusion + action head alone.
+the "pretrained VLA" and the baseline. It has two phases: first the gripper's pose is blanked
+in a `state_dropout` share of the samples, so that the policy must read its images; then, for
+the last `pose_steps` updates, the pose is always given. Stage 2 freezes the encoder and
+caches its features, adds the adapter (variants other than `reactive`), trains only the adapter
+for a warm-up, then adapter + fusion + action head with L = L_act + lambda_coord * L_coord, the
+prompt built from the ground-truth coordinate p* (teacher forcing). `reactive` gets the same
+stage-2 budget on fusion + action head alone.
 
 Stage 1 can also learn from recovery demonstrations (`recovery`: datasets of
 `taskanchor record-recovery`, where the expert takes over from a policy's states) and can start
@@ -194,14 +196,19 @@ def _stage1_rounds(
     train_ids, val_ids = split
     record_s = 0.0
 
-    def run(policy: VLAPolicy | None, steps: int, name: str):
+    def run(policy: VLAPolicy | None, steps: int, name: str, drop: float = 0.0):
         both = concatenate([data, *extra]) if extra else data
         ids = np.concatenate([train_ids, np.arange(data.num_episodes, both.num_episodes)])
         return _stage1(
-            both, backbone_config, ids, val_ids, config, out, progress, policy, steps, name
+            both, backbone_config, ids, val_ids, config, out, progress, policy, steps, name, drop
         )
 
-    policy, log = run(start, config.stage1_steps, "stage1")
+    blanked, posed = _stage1_phases(config)
+    policy, log = start, []
+    if blanked:
+        policy, log = run(policy, blanked, "stage1-pose-blanked", config.state_dropout)
+    policy, rows = run(policy, posed, "stage1")
+    log += rows
     tasks = [t for t in TASKS if TASKS[t].instruction in data.instructions]
     for r in range(1, config.recovery_rounds + 1):
         folder = out / f"recovery-{r}"
@@ -227,6 +234,15 @@ def _stage1_rounds(
     return _Stage1Run(policy, log, recovery, episodes, record_s)
 
 
+def _stage1_phases(config: TrainConfig) -> tuple[int, int]:
+    """Updates with the pose blanked in a `state_dropout` share of the samples, then with the
+    pose always given: blanking makes the policy read its images, the second phase restores
+    the precision that the pose gives (suite-notes.md, session 11)."""
+    posed = config.stage1_steps if config.state_dropout == 0 else config.pose_steps
+    posed = min(posed, config.stage1_steps)
+    return config.stage1_steps - posed, posed
+
+
 def _stage1(
     data: DemoData,
     backbone_config: BackboneConfig,
@@ -238,6 +254,7 @@ def _stage1(
     start: VLAPolicy | None,
     steps: int,
     name: str,
+    drop: float,
 ) -> tuple[VLAPolicy, list[dict[str, float]]]:
     if start is not None and start.variant is not Variant.REACTIVE:
         raise ValueError(f"init must be a stage-1 (reactive) checkpoint, got {start.variant.value}")
@@ -269,7 +286,7 @@ def _stage1(
     def step(_: int) -> dict[str, torch.Tensor]:
         frames = sample_frames(rng, data, train_ids, config.batch_size, focus)
         images = torch.from_numpy(data.images[frames])
-        state, chunk = batches.targets(frames, rng, config.state_dropout)
+        state, chunk = batches.targets(frames, rng, drop)
         X = backbone.encode_images(images)
         action_loss = backbone.action_loss(
             X, batches.prompts(frames, False), state, chunk, generator, config.flow_samples
@@ -351,7 +368,7 @@ def _stage2(
         k = config.flow_samples if train else 1
         if adapter is None:
             frames = frames_or_steps
-            state, chunk = batches.targets(frames, rng if train else None, config.state_dropout)
+            state, chunk = batches.targets(frames)
             X = features[frames].float()
             loss = backbone.action_loss(X, batches.prompts(frames, False), state, chunk, g, k)
             return {"loss": loss, "action_loss": loss}
@@ -362,7 +379,7 @@ def _stage2(
             torch.from_numpy(steps.query),
         )
         X = out_.X_tilde if variant.uses_residual else features[steps.samples].float()
-        state, chunk = batches.targets(steps.samples, rng if train else None, config.state_dropout)
+        state, chunk = batches.targets(steps.samples)
         prompts = batches.prompts(steps.samples, variant.uses_coordinate)  # teacher forcing: p*
         action_loss = backbone.action_loss(X, prompts, state, chunk, g, k)
         coord_loss = F.mse_loss(out_.p, torch.from_numpy(data.coordinate[steps.samples]))

@@ -19,6 +19,7 @@ from taskanchor.training import TrainConfig
         ("focus_fraction", 1.5, "focus_fraction"),
         ("focus_neighbours", 0, "focus_neighbours"),
         ("state_dropout", 1.0, "state_dropout"),
+        ("pose_steps", -1, "pose_steps"),
         ("replan_stride", 9, "multiple of frame_stride"),
     ],
 )

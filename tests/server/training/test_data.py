@@ -25,7 +25,7 @@ def test_demos_load_every_other_frame_with_labels(demos):
     np.testing.assert_array_equal(data.chunks[1][0], data.chunks[0][2])
 
 
-def test_episode_steps_sit_a_replanning_stride_apart(demos):
+def test_episode_steps_start_at_the_first_frame_a_replanning_stride_apart(demos):
     data = load_demos(demos, ("main", "wrist"), horizon=20, frame_stride=2, progress=False)
     rng = np.random.default_rng(0)
     steps = sample_episode_steps(
@@ -34,9 +34,9 @@ def test_episode_steps_sit_a_replanning_stride_apart(demos):
     for i, e in enumerate(steps.episodes):
         frames = steps.frames[i][steps.valid[i]]
         assert np.all(np.diff(frames) == 5)
-        assert (
-            data.offsets[e] <= frames[0] < data.offsets[e] + 5 and frames[-1] < data.offsets[e + 1]
-        )
+        # as the server sees them: step k holds k memory frames, the first at the episode start
+        assert frames[0] == data.offsets[e] and data.offsets[e + 1] - 5 <= frames[-1]
+        assert frames[-1] < data.offsets[e + 1]
         assert np.all(steps.valid[i][steps.query[i]])
     assert steps.samples.shape == (18,)
     np.testing.assert_array_equal(steps.samples[:3], steps.frames[0][steps.query[0]])

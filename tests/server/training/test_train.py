@@ -29,24 +29,29 @@ def test_quick_training_lowers_the_loss_and_writes_a_loadable_checkpoint(demos, 
         "0.5",
         "--state-dropout",
         "0.2",
+        "--pose-steps",
+        "10",
         "--no-progress",
         "--threads",
         "1",
     ]
     subprocess.run(command, check=True, capture_output=True, text=True, timeout=300)
     log = [json.loads(line) for line in (out / "train_log.jsonl").read_text().splitlines()]
+    # stage 1: 30 updates with the pose blanked in a share of the samples, then 10 with it given
+    assert [r["step"] for r in _rows(log, "stage1-pose-blanked")] == [10, 20, 30]
+    assert [r["step"] for r in _rows(log, "stage1")] == [10]
     # val_*: a fixed batch with fixed noise, so first and last row compare the model alone
-    for stage in ("stage1", "stage2-taskanchor"):
-        rows = _rows(log, stage)
+    stage1 = _rows(log, "stage1-pose-blanked") + _rows(log, "stage1")
+    for rows in (stage1, _rows(log, "stage2-taskanchor")):
         assert len(rows) >= 3
-        assert rows[-1]["val_action_loss"] < rows[0]["val_action_loss"], stage
+        assert rows[-1]["val_action_loss"] < rows[0]["val_action_loss"], rows[0]["stage"]
     stage2 = _rows(log, "stage2-taskanchor")
     assert stage2[-1]["val_coord_loss"] < stage2[0]["val_coord_loss"]
 
     recorded = json.loads((out / "config.json").read_text())["training"]["config"]
     # the overrides reached the run and its provenance
     assert (recorded["flow_samples"], recorded["focus_fraction"]) == (2, 0.5)
-    assert recorded["state_dropout"] == 0.2
+    assert (recorded["state_dropout"], recorded["pose_steps"]) == (0.2, 10)
 
     policy = load_checkpoint(out)
     assert policy.metadata.trained and policy.metadata.variant == "taskanchor"
@@ -66,10 +71,12 @@ def test_a_recovery_round_continues_stage_one_on_demonstrations_and_recovery_dat
     from taskanchor.policy import Variant
     from taskanchor.training import QUICK, train
 
-    config = dataclasses.replace(QUICK, recovery_rounds=1)
+    config = dataclasses.replace(QUICK, recovery_rounds=1, state_dropout=0.0)
     first = train(demos, Variant.REACTIVE, tmp_path / "first", config, progress=False)
-    stages = {row["stage"] for row in first.log}
-    assert {"stage1", "stage1-recovery1", "stage2-reactive"} <= stages
+    stages = [row["stage"] for row in first.log]
+    # no pose blanking: stage 1 is one phase of every update
+    assert stages.count("stage1") == QUICK.stage1_steps // QUICK.log_every
+    assert {"stage1", "stage1-recovery1", "stage2-reactive"} == set(stages)
     recorded = first.out / "recovery-1"
     provenance = json.loads((first.out / "stage1" / "config.json").read_text())["training"]
     assert provenance["recovery"] == [str(recorded)]
