@@ -80,7 +80,7 @@ class TrainConfig:
 QUICK = TrainConfig(
     stage1_steps=40,
     pose_steps=20,
-    stage2_steps=40,
+    stage2_steps=80,
     adapter_warmup_steps=10,
     batch_size=16,
     queries_per_episode=4,
