@@ -8,6 +8,11 @@ The network can be read two ways (`flow_target`): as the velocity itself ("veloc
 choice), or as the clean chunk a^ ("sample"), from which v = (a^ - x_tau) / (1 - tau). Both
 define the same flow; "sample" regresses one fixed target at every tau and learns markedly
 faster from a few demonstrations on a CPU budget, so the small VLA uses it.
+
+Each call integrates K = `flow_ensemble` noise draws and returns the mean of the K chunks, an
+estimate of the expected chunk; the context is computed once and shared by the K draws. K = 1
+(one sample, as pi0.5 takes) is the default: K = 8 made the default policy's chunks more
+precise call by call but not its closed-loop episodes (suite-notes.md).
 """
 
 from __future__ import annotations
@@ -92,10 +97,13 @@ class FlowMatchingHead(nn.Module):
     def sample(
         self, noise: torch.Tensor, context: torch.Tensor, context_mask: torch.Tensor
     ) -> torch.Tensor:
-        """Integrate from noise (B, H, A) to a normalized action chunk (B, H, A)."""
+        """Integrate each of K noise draws (B, K, H, A) to a chunk; their mean (B, H, A)."""
+        b, k = noise.shape[:2]
+        context = context.repeat_interleave(k, dim=0)  # (B * K, N, d)
+        context_mask = context_mask.repeat_interleave(k, dim=0)
         steps = self.config.flow_steps
-        x = noise
-        for k in range(steps):
-            tau = torch.full((x.shape[0],), k / steps, device=x.device, dtype=x.dtype)
+        x = noise.flatten(0, 1)  # (B * K, H, A)
+        for i in range(steps):
+            tau = torch.full((x.shape[0],), i / steps, device=x.device, dtype=x.dtype)
             x = x + self.velocity(x, tau, context, context_mask) / steps
-        return x
+        return x.view(b, k, *x.shape[1:]).mean(dim=1)

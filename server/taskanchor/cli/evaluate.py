@@ -29,6 +29,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         "--video-episodes", type=int, default=0, help="videos of the first K episodes per task"
     )
     parser.add_argument("--memory-path", choices=("serving", "reference"), default="serving")
+    parser.add_argument(
+        "--flow-ensemble",
+        type=int,
+        help="flow samples averaged per call (default: the checkpoint's, 1 if unset)",
+    )
     parser.add_argument("--threads", type=int, help="torch threads (default: torch's choice)")
     parser.set_defaults(func=run)
 
@@ -50,7 +55,10 @@ def run(args: argparse.Namespace) -> int:
 
     if args.threads:
         torch.set_num_threads(args.threads)
-    policy = load_policy(args.checkpoint, memory_path=args.memory_path)
+    try:
+        policy = load_policy(args.checkpoint, args.memory_path, flow_ensemble=args.flow_ensemble)
+    except ValueError as error:
+        raise SystemExit(f"taskanchor evaluate: {error}") from None
     meta = policy.metadata
     protocol = execution_protocol(policy)
     tasks = list(TASKS) if args.task == "all" else [args.task]
@@ -62,6 +70,7 @@ def run(args: argparse.Namespace) -> int:
         "checkpoint": str(args.checkpoint),
         "policy": {"model_name": meta.model_name, "variant": meta.variant, "trained": meta.trained},
         "memory_path": args.memory_path,
+        "flow_ensemble": policy.backbone.config.flow_ensemble,
         "seed_start": args.seed_start,
         "episodes_per_task": args.episodes,
         "protocol": str(protocol),

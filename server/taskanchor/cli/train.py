@@ -20,6 +20,7 @@ OVERRIDES = (
     ("focus_fraction", float, "the share of each batch drawn where proprioception is ambiguous"),
     ("state_dropout", float, "the share of stage-1 samples with no proprioception, until..."),
     ("pose_steps", int, "...the last stage-1 updates, which always see the pose"),
+    ("keypose_weight", float, "the weight of the stage-1 next-keypose loss"),
 )
 
 

@@ -7,6 +7,7 @@ architecture and says so in its metadata (`trained: false`).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from collections.abc import Sequence
 from pathlib import Path
@@ -105,12 +106,18 @@ def save_checkpoint(
 
 
 def load_checkpoint(
-    directory: Path, memory_path: str = "serving", device: str = "cpu"
+    directory: Path,
+    memory_path: str = "serving",
+    device: str = "cpu",
+    flow_ensemble: int | None = None,
 ) -> VLAPolicy:
+    """`flow_ensemble`: flow samples averaged per call instead of the checkpoint's own."""
     directory = Path(directory)
     config = read_config(directory)
     variant = Variant(config["variant"])
     backbone = BackboneConfig.from_dict(config["backbone"])
+    if flow_ensemble is not None:
+        backbone = dataclasses.replace(backbone, flow_ensemble=flow_ensemble)
     adapter = None if config["adapter"] is None else AdapterConfig.from_dict(config["adapter"])
     policy = build_policy(
         variant,
@@ -167,11 +174,16 @@ def random_default_policy(
 
 
 def load_policy(
-    checkpoint: str | Path = "default", memory_path: str = "serving", device: str = "cpu"
+    checkpoint: str | Path = "default",
+    memory_path: str = "serving",
+    device: str = "cpu",
+    flow_ensemble: int | None = None,
 ) -> VLAPolicy:
     """`"default"`: the shipped policy (random weights if none is installed); else a folder."""
     if str(checkpoint) == "default":
         if (DEFAULT_DIR / CONFIG_FILE).is_file():
-            return load_checkpoint(DEFAULT_DIR, memory_path=memory_path, device=device)
+            return load_checkpoint(DEFAULT_DIR, memory_path, device, flow_ensemble)
+        if flow_ensemble is not None:
+            raise CheckpointError("no default policy installed: flow_ensemble cannot apply")
         return random_default_policy(memory_path=memory_path, device=device)
-    return load_checkpoint(Path(checkpoint), memory_path=memory_path, device=device)
+    return load_checkpoint(Path(checkpoint), memory_path, device, flow_ensemble)

@@ -4,7 +4,7 @@ One call = one replanning step for a batch of sessions:
     X_t = encode(images)                                   the frozen visual encoder
     (X~_t, p_t), memory' = adapter.step(X_t, memory)       history of frames < t, then append
     prompt = <coords>rho(p_t)</coords><task>l</task>       (per variant)
-    A[t:t+H] = action_head(fusion(X~_t or X_t, prompt, state), noise)
+    A[t:t+H] = mean over K noise draws of action_head(fusion(X~_t or X_t, prompt, state), noise_k)
 """
 
 from __future__ import annotations
@@ -155,9 +155,10 @@ class VLAPolicy(nn.Module):
         return torch.from_numpy(np.stack(arrays).astype(np.float32)).to(self.device)
 
     def _noise(self, seeds: Sequence[int]) -> torch.Tensor:
-        """Each session's noise from its own seed, so a reply does not depend on its batch."""
+        """(B, K, H, A): each session's K draws from its own seed, so a reply does not depend
+        on its batch."""
         config = self.backbone.config
-        shape = (config.horizon, config.action_dim)
+        shape = (config.flow_ensemble, config.horizon, config.action_dim)
         noise = [torch.randn(shape, generator=torch.Generator().manual_seed(s)) for s in seeds]
         return torch.stack(noise).to(self.device)
 

@@ -36,6 +36,7 @@ class TrainConfig:
     flow_samples: int = 1  # (noise, tau) draws per chunk in the flow-matching loss
     lambda_coord: float = 1.0  # L = L_act + lambda_coord * L_coord
     recon_weight: float = 1.0  # stage-1 auxiliary image reconstruction (keeps features generic)
+    keypose_weight: float = 0.0  # stage-1 auxiliary regression of the next keypose (keypose.py)
     frame_stride: int = 2  # keep every n-th demonstration frame as a training sample
     replan_stride: int = 10  # control steps between replanning calls = between memory frames
     val_fraction: float = 0.05  # episodes held out for the periodic validation loss
@@ -66,7 +67,10 @@ class TrainConfig:
             "replan_stride must be a multiple of frame_stride",
         )
         _require(0.0 <= self.val_fraction < 0.5, "val_fraction must be in [0, 0.5)")
-        _require(self.lambda_coord >= 0 and self.recon_weight >= 0, "loss weights must be >= 0")
+        _require(
+            min(self.lambda_coord, self.recon_weight, self.keypose_weight) >= 0,
+            "loss weights must be >= 0",
+        )
 
     @property
     def memory_stride(self) -> int:

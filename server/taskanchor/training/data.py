@@ -12,6 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
+from taskanchor.training.keypose import next_keyposes
+
 
 @dataclass(frozen=True)
 class DemoData:
@@ -19,6 +21,7 @@ class DemoData:
 
     images: (N, V, H, W, 3) uint8 in `cameras` order    state: (N, S) float32
     chunks: (N, H, A) float32, the expert's next H actions from each kept frame
+    keypose: (N, 4) float32, [x, y, z, yaw] where the gripper next closes or opens (NaN: never)
     milestone: (N,) int64    coordinate: (N,) float32 = p* = m / M
     offsets: (E + 1,) episode e holds frames offsets[e] .. offsets[e+1] - 1
     episode_task: (E,) index into `instructions`
@@ -27,6 +30,7 @@ class DemoData:
     images: np.ndarray
     state: np.ndarray
     chunks: np.ndarray
+    keypose: np.ndarray
     milestone: np.ndarray
     coordinate: np.ndarray
     offsets: np.ndarray
@@ -79,6 +83,7 @@ def concatenate(parts: Sequence[DemoData]) -> DemoData:
         images=np.concatenate([p.images for p in parts]),
         state=np.concatenate([p.state for p in parts]),
         chunks=np.concatenate([p.chunks for p in parts]),
+        keypose=np.concatenate([p.keypose for p in parts]),
         milestone=np.concatenate([p.milestone for p in parts]),
         coordinate=np.concatenate([p.coordinate for p in parts]),
         offsets=np.concatenate(
@@ -120,6 +125,7 @@ def load_demos(
     parts: dict[str, list[np.ndarray]] = {
         "state": [],
         "chunks": [],
+        "keypose": [],
         "milestone": [],
         "coordinate": [],
     }
@@ -130,7 +136,9 @@ def load_demos(
         for v, camera in enumerate(cameras):
             images[start:end, v] = episode.images[camera][keep]
         parts["state"].append(episode.state[keep].astype(np.float32))
-        parts["chunks"].append(action_chunks(episode.action.astype(np.float32), keep, horizon))
+        actions = episode.action.astype(np.float32)
+        parts["chunks"].append(action_chunks(actions, keep, horizon))
+        parts["keypose"].append(next_keyposes(actions, keep))
         parts["milestone"].append(episode.milestone[keep].astype(np.int64))
         parts["coordinate"].append(episode.coordinate[keep].astype(np.float32))
         offsets.append(end)
@@ -139,6 +147,7 @@ def load_demos(
         images=images[: offsets[-1]],
         state=np.concatenate(parts["state"]),
         chunks=np.concatenate(parts["chunks"]),
+        keypose=np.concatenate(parts["keypose"]),
         milestone=np.concatenate(parts["milestone"]),
         coordinate=np.concatenate(parts["coordinate"]),
         offsets=np.array(offsets, dtype=np.int64),

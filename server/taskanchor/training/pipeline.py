@@ -46,6 +46,7 @@ from taskanchor.training.config import TrainConfig
 from taskanchor.training.data import DemoData, concatenate, load_demos
 from taskanchor.training.features import encode_all
 from taskanchor.training.focus import ambiguity
+from taskanchor.training.keypose import POSE_DIMS, KeyposeHead, keypose_scale
 from taskanchor.training.loop import optimise
 from taskanchor.training.reconstruction import GridDecoder, reconstruction_loss
 
@@ -278,6 +279,11 @@ def _stage1(
         policy.backbone.load_state_dict(start.backbone.state_dict())
         policy.normalizer.load_state_dict(start.normalizer.state_dict())
     decoder = GridDecoder(backbone_config)
+    keypose_head = (
+        KeyposeHead(backbone_config.d_model, keypose_scale(data.keypose, data.state))
+        if config.keypose_weight > 0
+        else None
+    )
     backbone, batches = policy.backbone.train(), _Batches(data, policy)
     rng, generator = np.random.default_rng(config.seed), torch.Generator().manual_seed(config.seed)
 
@@ -288,15 +294,20 @@ def _stage1(
         images = torch.from_numpy(data.images[frames])
         state, chunk = batches.targets(frames, rng, drop)
         X = backbone.encode_images(images)
-        action_loss = backbone.action_loss(
-            X, batches.prompts(frames, False), state, chunk, generator, config.flow_samples
-        )
+        context, mask = backbone.context(X, batches.prompts(frames, False), state)
+        head = backbone.action_head
+        action_loss = head.loss(chunk, context, mask, generator, config.flow_samples)
         recon_loss = reconstruction_loss(decoder, X, images)
-        return {
-            "loss": action_loss + config.recon_weight * recon_loss,
-            "action_loss": action_loss,
-            "recon_loss": recon_loss,
-        }
+        losses = {"action_loss": action_loss, "recon_loss": recon_loss}
+        loss = action_loss + config.recon_weight * recon_loss
+        if keypose_head is not None:
+            losses["keypose_loss"] = keypose_head.loss(
+                context,
+                torch.from_numpy(data.keypose[frames]),
+                torch.from_numpy(data.state[frames, :POSE_DIMS]),
+            )
+            loss = loss + config.keypose_weight * losses["keypose_loss"]
+        return {"loss": loss, **losses}
 
     val_frames = _validation_frames(data, val_ids, config)
 
@@ -311,6 +322,8 @@ def _stage1(
         return {"action_loss": float(loss)}
 
     params = [*backbone.parameters(), *decoder.parameters()]
+    if keypose_head is not None:
+        params += list(keypose_head.parameters())
     rows = optimise(
         params,
         step,

@@ -2,7 +2,10 @@
 
 import json
 
-from taskanchor.policy import load_policy
+import numpy as np
+import pytest
+
+from taskanchor.policy import PolicyInput, load_policy
 from taskanchor.policy.checkpoint import CONFIG_FILE, DEFAULT_DIR, WEIGHTS_FILE
 from taskanchor_sim.tasks import TASKS
 
@@ -21,3 +24,24 @@ def test_the_default_policy_is_small_and_says_how_it_was_made():
     training = json.loads((DEFAULT_DIR / CONFIG_FILE).read_text())["training"]
     assert training["stages"] == "stage 1 + stage 2"
     assert training["episodes"] >= 8 and training["wall_s"]["total"] > 0
+
+
+def test_the_flow_ensemble_can_be_chosen_at_load_time_and_is_reproducible():
+    one, four = load_policy("default"), load_policy("default", flow_ensemble=4)
+    assert (one.backbone.config.flow_ensemble, four.backbone.config.flow_ensemble) == (1, 4)
+
+    def act(policy, seed):
+        cams = policy.metadata.cameras
+        inputs = PolicyInput(
+            images={c.name: np.full((c.height, c.width, 3), 90, np.uint8) for c in cams},
+            state=np.array([0.0, -0.2, 0.18, 0.0, 0.04], np.float32),
+            instruction=TASKS["LiftThreeTimes"].instruction,
+            memory=policy.new_memory(),
+            noise_seed=seed,
+        )
+        return policy.act_batch([inputs])[0].actions
+
+    np.testing.assert_array_equal(act(four, 3), act(four, 3))
+    assert np.abs(act(four, 3) - act(one, 3)).max() > 1e-4  # three more draws change the mean
+    with pytest.raises(ValueError, match="flow_ensemble"):
+        load_policy("default", flow_ensemble=0)

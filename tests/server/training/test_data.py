@@ -23,6 +23,10 @@ def test_demos_load_every_other_frame_with_labels(demos):
         assert np.all(np.diff(data.milestone[frames]) >= 0)
     # chunk k starts at raw frame 2k: its first action is the label of that frame
     np.testing.assert_array_equal(data.chunks[1][0], data.chunks[0][2])
+    # every expert episode grasps: its first frame has a keypose, and it is a grasp's pose
+    first = data.offsets[:-1]
+    assert data.keypose.shape == (data.num_frames, 4) and not np.isnan(data.keypose[first]).any()
+    assert np.all(data.keypose[first, 2] < data.state[first, 2])  # below the home height
 
 
 def test_episode_steps_start_at_the_first_frame_a_replanning_stride_apart(demos):

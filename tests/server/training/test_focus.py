@@ -24,6 +24,7 @@ def _data(chunks_x: list[list[float]]) -> DemoData:
         images=np.zeros((n, 1, 2, 2, 3), np.uint8),
         state=state,
         chunks=chunks,
+        keypose=np.full((n, 4), np.nan, np.float32),
         milestone=np.zeros(n, np.int64),
         coordinate=np.zeros(n, np.float32),
         offsets=np.arange(episodes + 1) * length,

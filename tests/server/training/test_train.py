@@ -31,6 +31,8 @@ def test_quick_training_lowers_the_loss_and_writes_a_loadable_checkpoint(demos, 
         "0.2",
         "--pose-steps",
         "10",
+        "--keypose-weight",
+        "0.5",
         "--no-progress",
         "--threads",
         "1",
@@ -45,6 +47,7 @@ def test_quick_training_lowers_the_loss_and_writes_a_loadable_checkpoint(demos, 
     for rows in (stage1, _rows(log, "stage2-taskanchor")):
         assert len(rows) >= 3
         assert rows[-1]["val_action_loss"] < rows[0]["val_action_loss"], rows[0]["stage"]
+    assert all(np.isfinite(r["keypose_loss"]) for r in stage1)
     stage2 = _rows(log, "stage2-taskanchor")
     assert stage2[-1]["val_coord_loss"] < stage2[0]["val_coord_loss"]
 
@@ -52,6 +55,7 @@ def test_quick_training_lowers_the_loss_and_writes_a_loadable_checkpoint(demos, 
     # the overrides reached the run and its provenance
     assert (recorded["flow_samples"], recorded["focus_fraction"]) == (2, 0.5)
     assert (recorded["state_dropout"], recorded["pose_steps"]) == (0.2, 10)
+    assert recorded["keypose_weight"] == 0.5
 
     policy = load_checkpoint(out)
     assert policy.metadata.trained and policy.metadata.variant == "taskanchor"
