@@ -4,8 +4,9 @@ A keypose is the pose of the action where the gripper next closes or opens: wher
 grasps, places or releases. It can lie further ahead than the 20-step chunk, and it is what an
 aliased first reach must get right to within the grasp rule's 1.5 cm. The encoder's tokens
 place it to millimetres (`first-reach.json`'s probe) while the policy misses it by centimetres;
-regressing it from the fusion's output makes the fused tokens carry it where the action head
-reads them. Training only: the head is not part of the checkpoint.
+regressing it from the fusion's output is meant to make the fused tokens carry it where the
+action head reads them. Measured, it made the grasps worse (suite-notes.md, session 13), so
+`TrainConfig.keypose_weight` is 0 by default. Training only: the head is not in the checkpoint.
 """
 
 from __future__ import annotations
