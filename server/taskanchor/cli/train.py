@@ -30,7 +30,13 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         help="train a policy variant on demonstrations",
         description="Stage 1 (reactive VLA) then stage 2 (the variant) on frozen visual features.",
     )
-    parser.add_argument("--data", type=Path, required=True, help="LeRobot v3 dataset folder")
+    parser.add_argument(
+        "--data",
+        type=Path,
+        action="append",
+        required=True,
+        help="a LeRobot v3 dataset folder; repeatable, the datasets are trained on as one",
+    )
     parser.add_argument("--variant", choices=[v.value for v in Variant], required=True)
     parser.add_argument("--out", type=Path, required=True, help="checkpoint folder to write")
     parser.add_argument(

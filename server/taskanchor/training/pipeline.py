@@ -92,7 +92,7 @@ class _Batches:
 
 
 def train(
-    data_dir: Path,
+    data_dir: Path | Sequence[Path],
     variant: Variant,
     out: Path,
     config: TrainConfig | None = None,
@@ -101,7 +101,8 @@ def train(
     recovery: Sequence[Path] = (),
     init: Path | None = None,
 ) -> TrainResult:
-    """`pretrained`: skip stage 1 and start stage 2 from this stage-1 checkpoint.
+    """`data_dir`: one demonstration dataset, or several trained on as one.
+    `pretrained`: skip stage 1 and start stage 2 from this stage-1 checkpoint.
     `init`: start stage 1 from this stage-1 checkpoint; `recovery`: extra stage-1 datasets."""
     if pretrained and (init or recovery):
         raise ValueError("pretrained skips stage 1; init and recovery only apply to stage 1")
@@ -117,7 +118,10 @@ def train(
     backbone_config = next(
         (p.backbone.config for p in (reference, start) if p is not None), BackboneConfig()
     )
-    data = _load(data_dir, backbone_config, config, progress)
+    data_dirs = [Path(data_dir)] if isinstance(data_dir, str | Path) else list(data_dir)
+    if not data_dirs:
+        raise ValueError("no demonstration dataset given")
+    data = concatenate([_load(root, backbone_config, config, progress) for root in data_dirs])
     extra = [_load(root, backbone_config, config, progress) for root in recovery]
     wall["load_data"] = time.perf_counter() - t
     train_ids, val_ids = data.split(config.val_fraction, config.seed)
@@ -139,7 +143,7 @@ def train(
             start,
         )
         reference, log = run.policy, log + run.log
-        provenance = _provenance(data_dir, data, config, "stage 1")
+        provenance = _provenance(data_dirs, data, config, "stage 1")
         provenance.update(
             recovery=[str(r) for r in run.recovery],
             recovery_episodes=run.recovery_episodes,
@@ -158,7 +162,7 @@ def train(
     log += _stage2(policy, data, features, train_ids, val_ids, config, out, progress)
     wall["stage2"] = time.perf_counter() - t
     wall["total"] = sum(wall.values())
-    provenance = _provenance(data_dir, data, config, "stage 1 + stage 2")
+    provenance = _provenance(data_dirs, data, config, "stage 1 + stage 2")
     provenance.update(
         wall_s=wall, pretrained=str(pretrained) if pretrained else None, final=log[-1]
     )
@@ -467,10 +471,12 @@ def _validation_frames(data: DemoData, val_ids: np.ndarray, config: TrainConfig)
     )
 
 
-def _provenance(data_dir: Path, data: DemoData, config: TrainConfig, stages: str) -> dict:
+def _provenance(
+    data_dirs: Sequence[Path], data: DemoData, config: TrainConfig, stages: str
+) -> dict:
     return {
         "stages": stages,
-        "data": str(data_dir),
+        "data": [str(root) for root in data_dirs],
         "episodes": data.num_episodes,
         "frames": data.num_frames,
         "config": config.to_dict(),

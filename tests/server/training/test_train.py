@@ -16,7 +16,8 @@ def _rows(log, stage):
 
 def test_quick_training_lowers_the_loss_and_writes_a_loadable_checkpoint(demos, tmp_path):
     out = tmp_path / "run"
-    command = [sys.executable, "-m", "taskanchor.cli", "train", "--data", str(demos)]
+    command = [sys.executable, "-m", "taskanchor.cli", "train"]
+    command += ["--data", str(demos), "--data", str(demos)]  # two datasets trained on as one
     command += [
         "--variant",
         "taskanchor",
@@ -51,7 +52,9 @@ def test_quick_training_lowers_the_loss_and_writes_a_loadable_checkpoint(demos, 
     stage2 = _rows(log, "stage2-taskanchor")
     assert stage2[-1]["val_coord_loss"] < stage2[0]["val_coord_loss"]
 
-    recorded = json.loads((out / "config.json").read_text())["training"]["config"]
+    provenance = json.loads((out / "config.json").read_text())["training"]
+    assert provenance["data"] == [str(demos)] * 2 and provenance["episodes"] == 16
+    recorded = provenance["config"]
     # the overrides reached the run and its provenance
     assert (recorded["flow_samples"], recorded["focus_fraction"]) == (2, 0.5)
     assert (recorded["state_dropout"], recorded["pose_steps"]) == (0.2, 10)
