@@ -13,6 +13,10 @@ Each call integrates K = `flow_ensemble` noise draws and returns the mean of the
 estimate of the expected chunk; the context is computed once and shared by the K draws. K = 1
 (one sample, as pi0.5 takes) is the default: K = 8 made the default policy's chunks more
 precise call by call but not its closed-loop episodes (suite-notes.md).
+
+With `visual_skip`, a `condition` (B, d) from each view's global token, which carries that
+view's soft-argmax keypoints (encoder.py), is added to every query of the chunk: a direct path
+from object positions to the actions that does not go through the fusion.
 """
 
 from __future__ import annotations
@@ -50,22 +54,35 @@ class FlowMatchingHead(nn.Module):
         )
         self.norm = nn.LayerNorm(d)
         self.out = nn.Linear(d, config.action_dim)
+        views = len(config.cameras)
+        self.visual_skip = nn.Linear(views * config.d_b, d) if config.visual_skip else None
 
-    def velocity(
-        self, x: torch.Tensor, tau: torch.Tensor, context: torch.Tensor, context_mask: torch.Tensor
-    ) -> torch.Tensor:
-        """x: (B, H, A) noisy chunk   tau: (B,) in [0, 1)   context: (B, N, d)  ->  (B, H, A)"""
-        output = self.network(x, tau, context, context_mask)
+    def condition(self, X: torch.Tensor) -> torch.Tensor | None:
+        """X: (B, T, d_b) visual tokens  ->  (B, d) from the views' global tokens, or None."""
+        if self.visual_skip is None:
+            return None
+        per_view = X.reshape(X.shape[0], len(self.config.cameras), -1, X.shape[-1])
+        return self.visual_skip(per_view[:, :, 0].flatten(1))  # token 0 of a view: its global one
+
+    def velocity(self, output: torch.Tensor, x: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
+        """The velocity at x_tau (B, H, A) from the network's output there."""
         if self.config.flow_target == "velocity":
             return output
         return (output - x) / (1 - tau)[:, None, None]
 
     def network(
-        self, x: torch.Tensor, tau: torch.Tensor, context: torch.Tensor, context_mask: torch.Tensor
+        self,
+        x: torch.Tensor,
+        tau: torch.Tensor,
+        context: torch.Tensor,
+        context_mask: torch.Tensor,
+        condition: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """The network: the velocity or the clean chunk, per `flow_target`."""
         t = self.time_mlp(time_embedding(tau, self.position.shape[-1]))[:, None]
         h = self.action_proj(x) + self.position + t
+        if condition is not None:
+            h = h + condition[:, None]
         for layer in self.layers:
             h = layer(h, context, context_mask)
         return self.out(self.norm(h))
@@ -77,6 +94,7 @@ class FlowMatchingHead(nn.Module):
         context_mask: torch.Tensor,
         generator: torch.Generator | None = None,
         samples: int = 1,
+        condition: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Flow-matching loss of normalized action chunks (B, H, A), averaged over `samples`
         (noise, tau) draws per chunk. The encoder and fusion run once for all draws, so a
@@ -87,23 +105,34 @@ class FlowMatchingHead(nn.Module):
             actions = actions.repeat_interleave(samples, dim=0)  # (B * samples, H, A)
             context = context.repeat_interleave(samples, dim=0)
             context_mask = context_mask.repeat_interleave(samples, dim=0)
+            condition = _repeat(condition, samples)
         noise = torch.randn(actions.shape, generator=generator, device=actions.device)
         tau = torch.rand(actions.shape[0], generator=generator, device=actions.device)
         x = (1 - tau[:, None, None]) * noise + tau[:, None, None] * actions
-        output = self.network(x, tau, context, context_mask)
+        output = self.network(x, tau, context, context_mask, condition)
         target = actions if self.config.flow_target == "sample" else actions - noise
         return F.mse_loss(output, target)
 
     def sample(
-        self, noise: torch.Tensor, context: torch.Tensor, context_mask: torch.Tensor
+        self,
+        noise: torch.Tensor,
+        context: torch.Tensor,
+        context_mask: torch.Tensor,
+        condition: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Integrate each of K noise draws (B, K, H, A) to a chunk; their mean (B, H, A)."""
         b, k = noise.shape[:2]
         context = context.repeat_interleave(k, dim=0)  # (B * K, N, d)
         context_mask = context_mask.repeat_interleave(k, dim=0)
+        condition = _repeat(condition, k)
         steps = self.config.flow_steps
         x = noise.flatten(0, 1)  # (B * K, H, A)
         for i in range(steps):
             tau = torch.full((x.shape[0],), i / steps, device=x.device, dtype=x.dtype)
-            x = x + self.velocity(x, tau, context, context_mask) / steps
+            output = self.network(x, tau, context, context_mask, condition)
+            x = x + self.velocity(output, x, tau) / steps
         return x.view(b, k, *x.shape[1:]).mean(dim=1)
+
+
+def _repeat(condition: torch.Tensor | None, times: int) -> torch.Tensor | None:
+    return None if condition is None else condition.repeat_interleave(times, dim=0)

@@ -34,6 +34,7 @@ class BackboneConfig:
     flow_steps: int = 10  # Euler steps of the flow-matching sampler
     flow_ensemble: int = 1  # flow samples per call; the chunk is their mean (action_head.py)
     flow_target: str = "sample"  # what the head's network outputs: "sample" (a^) or "velocity"
+    visual_skip: bool = False  # the head's queries also read each view's global token directly
     dropout: float = 0.0
 
     def __post_init__(self) -> None:

@@ -43,7 +43,7 @@ class SmallVLA(nn.Module):
         self, X: torch.Tensor, prompts: Sequence[str], state: torch.Tensor, noise: torch.Tensor
     ) -> torch.Tensor:
         context, mask = self.context(X, prompts, state)
-        return self.action_head.sample(noise, context, mask)
+        return self.action_head.sample(noise, context, mask, self.action_head.condition(X))
 
     def action_loss(
         self,
@@ -55,4 +55,5 @@ class SmallVLA(nn.Module):
         samples: int = 1,
     ) -> torch.Tensor:
         context, mask = self.context(X, prompts, state)
-        return self.action_head.loss(actions, context, mask, generator, samples)
+        condition = self.action_head.condition(X)
+        return self.action_head.loss(actions, context, mask, generator, samples, condition)

@@ -57,6 +57,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         help="a stage-1 checkpoint to continue stage 1 from (a recovery round)",
     )
     parser.add_argument("--quick", action="store_true", help="a smoke run of a few dozen steps")
+    parser.add_argument(
+        "--visual-skip",
+        action="store_true",
+        help="a new model whose action head also reads each view's global token directly",
+    )
     for field, kind, help_text in OVERRIDES:
         flag = "--" + field.replace("_", "-")
         parser.add_argument(flag, type=kind, dest=field, help=f"override {help_text}")
@@ -68,6 +73,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     import torch
 
+    from taskanchor.backbone import BackboneConfig
     from taskanchor.training import QUICK, TrainConfig, train
 
     if args.threads:
@@ -86,6 +92,11 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit(
             "taskanchor train: --pretrained skips stage 1; --init and --recovery apply to stage 1"
         )
+    if args.visual_skip and (args.pretrained or args.init):
+        raise SystemExit(
+            "taskanchor train: --visual-skip configures a new model; --pretrained and --init "
+            "bring their own"
+        )
     result = train(
         args.data,
         Variant(args.variant),
@@ -95,6 +106,7 @@ def run(args: argparse.Namespace) -> int:
         progress=not args.no_progress,
         recovery=args.recovery,
         init=args.init,
+        backbone=BackboneConfig(visual_skip=True) if args.visual_skip else None,
     )
     summary = {"out": str(result.out), "wall_s": result.wall_s, "final": result.log[-1]}
     print(json.dumps(summary, indent=2))

@@ -100,12 +100,17 @@ def train(
     progress: bool = True,
     recovery: Sequence[Path] = (),
     init: Path | None = None,
+    backbone: BackboneConfig | None = None,
 ) -> TrainResult:
     """`data_dir`: one demonstration dataset, or several trained on as one.
     `pretrained`: skip stage 1 and start stage 2 from this stage-1 checkpoint.
-    `init`: start stage 1 from this stage-1 checkpoint; `recovery`: extra stage-1 datasets."""
+    `init`: start stage 1 from this stage-1 checkpoint; `recovery`: extra stage-1 datasets.
+    `backbone`: the architecture of a new model (default BackboneConfig()); a pretrained or
+    init checkpoint brings its own."""
     if pretrained and (init or recovery):
         raise ValueError("pretrained skips stage 1; init and recovery only apply to stage 1")
+    if backbone is not None and (pretrained or init):
+        raise ValueError("backbone configures a new model; pretrained and init bring their own")
     config = config or TrainConfig()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -116,7 +121,8 @@ def train(
     reference = load_checkpoint(pretrained) if pretrained else None
     start = load_checkpoint(init) if init else None
     backbone_config = next(
-        (p.backbone.config for p in (reference, start) if p is not None), BackboneConfig()
+        (p.backbone.config for p in (reference, start) if p is not None),
+        backbone or BackboneConfig(),
     )
     data_dirs = [Path(data_dir)] if isinstance(data_dir, str | Path) else list(data_dir)
     if not data_dirs:
@@ -300,7 +306,8 @@ def _stage1(
         X = backbone.encode_images(images)
         context, mask = backbone.context(X, batches.prompts(frames, False), state)
         head = backbone.action_head
-        action_loss = head.loss(chunk, context, mask, generator, config.flow_samples)
+        condition = head.condition(X)
+        action_loss = head.loss(chunk, context, mask, generator, config.flow_samples, condition)
         recon_loss = reconstruction_loss(decoder, X, images)
         losses = {"action_loss": action_loss, "recon_loss": recon_loss}
         loss = action_loss + config.recon_weight * recon_loss

@@ -12,9 +12,9 @@ def test_an_exact_network_integrates_from_noise_to_the_chunk(target):
     head = FlowMatchingHead(BackboneConfig(flow_target=target, flow_steps=7))
     chunk, noise = torch.randn(3, 20, 5), torch.randn(3, 20, 5)
     if target == "sample":
-        head.network = lambda x, tau, c, m: chunk
+        head.network = lambda x, tau, c, m, cond: chunk
     else:
-        head.network = lambda x, tau, c, m: chunk - noise  # the rectified flow's velocity
+        head.network = lambda x, tau, c, m, cond: chunk - noise  # the rectified flow's velocity
     out = head.sample(
         noise[:, None], context=torch.zeros(3, 1, 128), context_mask=torch.ones(3, 1, dtype=bool)
     )
@@ -45,10 +45,10 @@ def test_the_loss_regresses_the_configured_target():
     chunk = torch.randn(4, 20, 5)
     context, mask = torch.zeros(4, 1, 128), torch.ones(4, 1, dtype=bool)
     head = FlowMatchingHead(BackboneConfig(flow_target="sample"))
-    head.network = lambda x, tau, c, m: chunk
+    head.network = lambda x, tau, c, m, cond: chunk
     assert head.loss(chunk, context, mask) == 0
     head = FlowMatchingHead(BackboneConfig(flow_target="velocity"))
-    head.network = lambda x, tau, c, m: chunk
+    head.network = lambda x, tau, c, m, cond: chunk
     assert head.loss(chunk, context, mask) > 0.5  # the velocity target is a - e, not a
 
 
@@ -79,3 +79,30 @@ def test_flow_samples_must_be_positive():
     context, mask = torch.zeros(2, 1, 128), torch.ones(2, 1, dtype=bool)
     with pytest.raises(ValueError, match="samples"):
         head.loss(torch.zeros(2, 20, 5), context, mask, samples=0)
+
+
+def test_the_visual_skip_reads_each_views_global_token_and_nothing_else():
+    config = BackboneConfig(visual_skip=True)
+    head = FlowMatchingHead(config)
+    per_view = config.layout.tokens_per_view
+    X = torch.randn(2, config.layout.num_tokens, config.d_b)
+    condition = head.condition(X)
+    assert condition.shape == (2, config.d_model)
+    grid_changed = X.clone()
+    grid_changed[:, 1:per_view] += 1.0  # the first view's spatial grid
+    torch.testing.assert_close(head.condition(grid_changed), condition)
+    wrist_global = X.clone()
+    wrist_global[:, per_view] += 1.0  # the second view's global token
+    assert (head.condition(wrist_global) - condition).abs().max() > 1e-3
+    assert FlowMatchingHead(BackboneConfig()).condition(X) is None
+
+
+def test_the_condition_moves_every_query_of_the_chunk():
+    torch.manual_seed(1)
+    head = FlowMatchingHead(BackboneConfig(visual_skip=True, flow_steps=2)).eval()
+    context, mask = torch.randn(1, 3, 128), torch.ones(1, 3, dtype=bool)
+    noise = torch.randn(1, 1, 20, 5)
+    with torch.no_grad():
+        plain = head.sample(noise, context, mask)
+        conditioned = head.sample(noise, context, mask, torch.randn(1, 128))
+    assert ((conditioned - plain).abs().amax(dim=-1) > 1e-4).all()  # each of the 20 steps

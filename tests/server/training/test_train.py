@@ -113,3 +113,34 @@ def test_a_recovery_round_continues_stage_one_on_demonstrations_and_recovery_dat
     assert any(not np.array_equal(before[k], after[k]) for k in before)
     with pytest.raises(ValueError, match="pretrained skips stage 1"):
         train(demos, Variant.REACTIVE, tmp_path / "x", QUICK, pretrained=recorded, init=recorded)
+
+
+def test_a_visual_skip_model_trains_through_both_stages_and_loads_with_its_architecture(
+    demos, tmp_path
+):
+    from taskanchor.backbone import BackboneConfig
+    from taskanchor.policy import Variant
+    from taskanchor.training import QUICK, train
+
+    result = train(
+        demos,
+        Variant.TASKANCHOR,
+        tmp_path / "run",
+        QUICK,
+        progress=False,
+        backbone=BackboneConfig(visual_skip=True),
+    )
+    stage1 = _rows(result.log, "stage1-pose-blanked") + _rows(result.log, "stage1")
+    for rows in (stage1, _rows(result.log, "stage2-taskanchor")):
+        assert rows[-1]["val_action_loss"] < rows[0]["val_action_loss"], rows[0]["stage"]
+    for folder in (result.out, result.out / "stage1"):
+        assert load_checkpoint(folder).backbone.config.visual_skip
+    with pytest.raises(ValueError, match="bring their own"):
+        train(
+            demos,
+            Variant.REACTIVE,
+            tmp_path / "x",
+            QUICK,
+            init=result.out / "stage1",
+            backbone=BackboneConfig(visual_skip=True),
+        )
