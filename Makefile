@@ -58,9 +58,9 @@ EVAL_EPISODES ?= 50
 demos: $(DEV_STAMP)
 	$(BIN)/taskanchor-sim record --task all --episodes 150 --seed-start 0 --out $(DEMOS) --workers 2
 
-# Stage 1 + stage 2 of the TaskAnchor variant, then installed as the server's default.
+# Stage 1 + stage 2 of the TaskAnchor variant with the visual skip, installed as the server's default.
 default-policy: $(DEV_STAMP)
-	$(BIN)/taskanchor train --data $(DEMOS) --variant taskanchor --out $(RUNS)/taskanchor
+	$(BIN)/taskanchor train --data $(DEMOS) --variant taskanchor --visual-skip --out $(RUNS)/taskanchor
 	install -m 644 $(RUNS)/taskanchor/config.json $(RUNS)/taskanchor/model.safetensors server/taskanchor/policies/default/
 
 # The baseline and the ablations from the same stage-1 VLA, then every variant on the eval seeds.

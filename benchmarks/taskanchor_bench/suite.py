@@ -79,6 +79,23 @@ def plot_coordinates(run: dict[str, Any], path: Path) -> None:
     plot_traces(traces, path)
 
 
+def measured(variant: str, info: dict[str, Any]) -> list[str]:
+    """One line per variant; a run merged from per-task evaluations lists every command."""
+    first = info.get("seed_start", 0)
+    seeds = f"seeds {first}..{first + info.get('episodes_per_task', 0) - 1} per task"
+    when = f"finished {info.get('finished', '?')}"
+    commands = info.get("commands")
+    if not commands:
+        command = info.get("command", "?")
+        return [f"- `{variant}`: `{command}` — {seeds}, {info.get('wall_s', 0):.0f} s, {when}"]
+    lanes = f" ({info['lanes']})" if info.get("lanes") else ""
+    head = (
+        f"- `{variant}`: {len(commands)} evaluations{lanes} — {seeds}, "
+        f"{info.get('wall_s', 0):.0f} s summed over them, {when}:"
+    )
+    return [head, *(f"  - `{c}`" for c in commands)]
+
+
 def report(runs: dict[str, dict[str, Any]], notes: str) -> str:
     ta = runs["taskanchor"]
     lines = ["# The suite: reactive baseline vs TaskAnchor and its ablations", ""]
@@ -104,12 +121,7 @@ def report(runs: dict[str, dict[str, Any]], notes: str) -> str:
     lines += ["", "![p_t against p*_t, first evaluation episode of each task](coordinates.png)", ""]
     lines += ["## How these were measured", ""]
     for v, run in runs.items():
-        info = run.get("run", {})
-        lines.append(
-            f"- `{v}`: `{info.get('command', '?')}` — seeds {info.get('seed_start')}.."
-            f"{info.get('seed_start', 0) + info.get('episodes_per_task', 0) - 1} per task, "
-            f"{info.get('wall_s', 0):.0f} s, finished {info.get('finished', '?')}"
-        )
+        lines += measured(v, run.get("run", {}))
     if notes:
         lines += ["", notes.strip()]
     return "\n".join(lines) + "\n"

@@ -32,3 +32,23 @@ def test_the_report_has_every_variant_and_says_which_targets_are_missed(tmp_path
     assert "| taskanchor above coord-only | 0.900 vs 0.950 | **no** |" in report
     assert "seeds 10000..10049" in report
     assert (out / "coordinates.png").stat().st_size > 0
+
+
+def test_a_run_merged_from_per_task_evaluations_lists_each_command(tmp_path):
+    results = _results(0.2)
+    commands = [f"taskanchor evaluate --task {t} --episodes 50" for t in TASKS]
+    results["run"] = {
+        "commands": commands,
+        "lanes": "two lanes",
+        "seed_start": 10000,
+        "episodes_per_task": 50,
+        "wall_s": 12.0,
+        "finished": "today",
+    }
+    (tmp_path / "taskanchor.json").write_text(json.dumps(results))
+    out = tmp_path / "report"
+    assert main(["suite", "--results", str(tmp_path), "--out", str(out)]) == 0
+    report = (out / "suite.md").read_text()
+    assert "- `taskanchor`: 2 evaluations (two lanes) — seeds 10000..10049 per task" in report
+    for command in commands:
+        assert f"  - `{command}`" in report

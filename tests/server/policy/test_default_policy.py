@@ -19,6 +19,12 @@ def test_the_default_policy_is_a_trained_taskanchor_model_of_every_task():
         policy.check_instruction(instruction)
 
 
+def test_the_default_policy_reads_the_views_keypoints_in_its_action_head():
+    config = json.loads((DEFAULT_DIR / CONFIG_FILE).read_text())
+    assert load_policy("default").backbone.config.visual_skip
+    assert "--visual-skip" in config["training"]["command"]
+
+
 def test_the_default_policy_is_small_and_says_how_it_was_made():
     assert (DEFAULT_DIR / WEIGHTS_FILE).stat().st_size <= 25 * 1024 * 1024
     training = json.loads((DEFAULT_DIR / CONFIG_FILE).read_text())["training"]
