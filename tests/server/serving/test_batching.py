@@ -115,6 +115,7 @@ def test_batched_replies_equal_unbatched_ones(start_server, random_observation, 
     for i in range(sessions):
         alone = reference(server.instruction, 100 + i, episodes[i])
         for reply, expected in zip(replies[i], alone, strict=True):
-            np.testing.assert_allclose(reply["actions"], expected.actions, atol=1e-5)
-            assert reply["coordinate"] == pytest.approx(expected.coordinate, abs=1e-5)
+            # float32: a batched matmul rounds differently, and the flow head's steps amplify it
+            np.testing.assert_allclose(reply["actions"], expected.actions, rtol=1e-4, atol=1e-4)
+            assert reply["coordinate"] == pytest.approx(expected.coordinate, abs=1e-4)
             assert reply["memory_frames"] == expected.memory_frames
