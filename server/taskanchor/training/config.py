@@ -25,6 +25,7 @@ class TrainConfig:
     stage2_steps: int = 1000  # post-training on frozen visual features (every variant)
     focus_fraction: float = 0.0  # share of each batch drawn by proprio ambiguity (focus.py)
     focus_neighbours: int = 16  # nearest frames in state that the ambiguity compares with
+    focus_on: str = "ambiguity"  # what the focused share follows: "ambiguity" or "milestones"
     adapter_warmup_steps: int = 200  # first stage-2 updates train only the adapter
     batch_size: int = 64  # samples per update (stage 2: episodes x queries)
     queries_per_episode: int = 8  # stage 2: replanning steps supervised per sampled episode
@@ -52,6 +53,7 @@ class TrainConfig:
         _require(self.max_handover_calls >= 1, "max_handover_calls must be >= 1")
         _require(0.0 <= self.focus_fraction <= 1.0, "focus_fraction must be in [0, 1]")
         _require(self.focus_neighbours >= 1, "focus_neighbours must be >= 1")
+        _require(self.focus_on in ("ambiguity", "milestones"), "focus_on: ambiguity or milestones")
         _require(0.0 <= self.state_dropout < 1.0, "state_dropout must be in [0, 1)")
         _require(self.pose_steps >= 0, "pose_steps must be >= 0")
         _require(0 <= self.adapter_warmup_steps <= self.stage2_steps, "warm-up must fit in stage 2")

@@ -6,6 +6,8 @@ past (the first reach from home, every decision point) are rare, and a behaviour
 learns to ignore the images there (benchmarks/results/suite-notes.md). `ambiguity` scores each
 frame by how far its chunk is from the chunks of the frames nearest to it in proprioceptive
 state (same task, other episodes); training can draw a share of each batch in proportion to it.
+`milestone_changes` marks instead the frames whose chunk reaches into the next milestone: there
+the coordinate in the prompt is what tells the chunk (e.g. hold until the cue is over, or go).
 """
 
 from __future__ import annotations
@@ -52,3 +54,12 @@ def _task_scores(
         residual = flat[rows] - flat[nearest].mean(axis=1)
         scores[rows] = np.sqrt((residual**2).sum(axis=1) / horizon)
     return scores
+
+
+def milestone_changes(data: DemoData) -> np.ndarray:
+    """(N,) float32: 1 on the frames whose action chunk ends in a later milestone than the
+    frame's own (p* changes within the chunk's horizon, same episode), else 0."""
+    horizon = max(1, data.chunks.shape[1] // data.frame_stride)  # in stored frames
+    episode = data.episode_of(np.arange(data.num_frames))
+    last = np.minimum(np.arange(data.num_frames) + horizon, data.offsets[episode + 1] - 1)
+    return (data.milestone[last] != data.milestone).astype(np.float32)

@@ -45,7 +45,7 @@ from taskanchor.training.batches import Focus, sample_episode_steps, sample_fram
 from taskanchor.training.config import TrainConfig
 from taskanchor.training.data import DemoData, concatenate, load_demos
 from taskanchor.training.features import encode_all
-from taskanchor.training.focus import ambiguity
+from taskanchor.training.focus import ambiguity, milestone_changes
 from taskanchor.training.keypose import POSE_DIMS, KeyposeHead, keypose_scale
 from taskanchor.training.loop import optimise
 from taskanchor.training.reconstruction import GridDecoder, reconstruction_loss
@@ -460,9 +460,12 @@ def _stage2(
 
 
 def _focus(data: DemoData, config: TrainConfig) -> Focus | None:
-    """Frames drawn in proportion to the squared error of a proprioception-only guess."""
+    """Frames drawn in proportion to the squared error of a proprioception-only guess, or
+    uniformly among those whose chunk reaches into the next milestone."""
     if config.focus_fraction == 0:
         return None
+    if config.focus_on == "milestones":
+        return Focus(milestone_changes(data), config.focus_fraction)
     return Focus(ambiguity(data, config.focus_neighbours) ** 2, config.focus_fraction)
 
 

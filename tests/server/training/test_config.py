@@ -18,6 +18,7 @@ from taskanchor.training import TrainConfig
         ("max_handover_calls", 0, "max_handover_calls"),
         ("focus_fraction", 1.5, "focus_fraction"),
         ("focus_neighbours", 0, "focus_neighbours"),
+        ("focus_on", "novelty", "focus_on"),
         ("state_dropout", 1.0, "state_dropout"),
         ("pose_steps", -1, "pose_steps"),
         ("replan_stride", 9, "multiple of frame_stride"),

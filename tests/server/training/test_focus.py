@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from taskanchor.training.batches import Focus, sample_episode_steps, sample_frames
 from taskanchor.training.data import DemoData
-from taskanchor.training.focus import ambiguity
+from taskanchor.training.focus import ambiguity, milestone_changes
 
 
 def _data(chunks_x: list[list[float]]) -> DemoData:
@@ -64,3 +66,15 @@ def test_the_focused_share_follows_the_weights():
     assert abs(np.mean(uniform % 4 == 0) - 0.25) < 0.03
     steps = sample_episode_steps(rng, data, np.arange(3), 50, 4, 1, Focus(weights, 1.0))
     assert np.all(steps.samples % 4 == 0)
+
+
+def test_the_frames_whose_chunk_reaches_the_next_milestone_are_marked():
+    data = _data([[0.0] * 6, [0.0] * 6])  # chunks of 4 steps, every frame stored
+    milestone = np.array([[0, 0, 0, 1, 1, 2], [0, 0, 0, 0, 0, 0]]).reshape(-1)
+    data = dataclasses.replace(data, milestone=milestone, coordinate=milestone / 3.0)
+    marked = milestone_changes(data)
+    # episode 0: frames 0-2 reach milestone 1 within 4 frames, 3-4 reach 2; 5 is the last.
+    # episode 1 never changes, and episode 0's end does not leak into it
+    np.testing.assert_array_equal(marked, [1, 1, 1, 1, 1, 0] + [0] * 6)
+    strided = dataclasses.replace(data, frame_stride=2)  # 4 control steps = 2 stored frames
+    np.testing.assert_array_equal(milestone_changes(strided)[:6], [0, 1, 1, 1, 1, 0])

@@ -28,6 +28,8 @@ def test_quick_training_lowers_the_loss_and_writes_a_loadable_checkpoint(demos, 
         "2",
         "--focus-fraction",
         "0.5",
+        "--focus-on",
+        "milestones",
         "--state-dropout",
         "0.2",
         "--pose-steps",
@@ -57,6 +59,7 @@ def test_quick_training_lowers_the_loss_and_writes_a_loadable_checkpoint(demos, 
     recorded = provenance["config"]
     # the overrides reached the run and its provenance
     assert (recorded["flow_samples"], recorded["focus_fraction"]) == (2, 0.5)
+    assert recorded["focus_on"] == "milestones"
     assert (recorded["state_dropout"], recorded["pose_steps"]) == (0.2, 10)
     assert recorded["keypose_weight"] == 0.5
 
