@@ -23,7 +23,7 @@ class TrainConfig:
     recovery_seed_start: int = 20_000  # apart from the demonstrations' and evaluation's seeds
     max_handover_calls: int = 10  # the policy runs 1..N executed chunks before the handover
     stage2_steps: int = 1000  # post-training on frozen visual features (every variant)
-    focus_fraction: float = 0.0  # share of each batch drawn by proprio ambiguity (focus.py)
+    focus_fraction: float = 0.0  # share of each batch drawn by `focus_on` (focus.py)
     focus_neighbours: int = 16  # nearest frames in state that the ambiguity compares with
     focus_on: str = "ambiguity"  # what the focused share follows: "ambiguity" or "milestones"
     adapter_warmup_steps: int = 200  # first stage-2 updates train only the adapter
