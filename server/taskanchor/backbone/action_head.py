@@ -24,7 +24,6 @@ from __future__ import annotations
 import math
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 from taskanchor.backbone.config import BackboneConfig
@@ -108,10 +107,23 @@ class FlowMatchingHead(nn.Module):
             condition = _repeat(condition, samples)
         noise = torch.randn(actions.shape, generator=generator, device=actions.device)
         tau = torch.rand(actions.shape[0], generator=generator, device=actions.device)
+        return self.errors(actions, noise, tau, context, context_mask, condition).mean()
+
+    def errors(
+        self,
+        actions: torch.Tensor,
+        noise: torch.Tensor,
+        tau: torch.Tensor,
+        context: torch.Tensor,
+        context_mask: torch.Tensor,
+        condition: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """Flow-matching error of each chunk (B,) at given draws, noise (B, H, A) and tau (B,):
+        a paired comparison of two contexts needs the same draws under both."""
         x = (1 - tau[:, None, None]) * noise + tau[:, None, None] * actions
         output = self.network(x, tau, context, context_mask, condition)
         target = actions if self.config.flow_target == "sample" else actions - noise
-        return F.mse_loss(output, target)
+        return (output - target).pow(2).flatten(1).mean(dim=1)
 
     def sample(
         self,

@@ -57,3 +57,17 @@ class SmallVLA(nn.Module):
         context, mask = self.context(X, prompts, state)
         condition = self.action_head.condition(X)
         return self.action_head.loss(actions, context, mask, generator, samples, condition)
+
+    def action_errors(
+        self,
+        X: torch.Tensor,
+        prompts: Sequence[str],
+        state: torch.Tensor,
+        actions: torch.Tensor,
+        noise: torch.Tensor,
+        tau: torch.Tensor,
+    ) -> torch.Tensor:
+        """The flow-matching error of each chunk (B,) at the given draws (action_head.errors)."""
+        context, mask = self.context(X, prompts, state)
+        condition = self.action_head.condition(X)
+        return self.action_head.errors(actions, noise, tau, context, mask, condition)

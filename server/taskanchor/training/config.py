@@ -26,6 +26,8 @@ class TrainConfig:
     focus_fraction: float = 0.0  # share of each batch drawn by `focus_on` (focus.py)
     focus_neighbours: int = 16  # nearest frames in state that the ambiguity compares with
     focus_on: str = "ambiguity"  # what the focused share follows: "ambiguity" or "milestones"
+    contrast_weight: float = 0.0  # stage 2: weight of the coordinate contrast (contrast.py)
+    contrast_margin: float = 0.01  # by how much p* must explain the chunk better than p'
     adapter_warmup_steps: int = 200  # first stage-2 updates train only the adapter
     batch_size: int = 64  # samples per update (stage 2: episodes x queries)
     queries_per_episode: int = 8  # stage 2: replanning steps supervised per sampled episode
@@ -63,6 +65,11 @@ class TrainConfig:
             "batch_size must be a multiple of queries",
         )
         _require(self.flow_samples >= 1, "flow_samples must be >= 1")
+        _require(self.contrast_margin >= 0, "contrast_margin must be >= 0")
+        _require(
+            self.contrast_weight == 0 or self.flow_samples == 1,
+            "the coordinate contrast pairs one (noise, tau) draw per chunk: flow_samples must be 1",
+        )
         _require(self.lr > 0 and self.grad_clip > 0, "lr and grad_clip must be > 0")
         _require(
             self.replan_stride % self.frame_stride == 0,
@@ -70,7 +77,8 @@ class TrainConfig:
         )
         _require(0.0 <= self.val_fraction < 0.5, "val_fraction must be in [0, 0.5)")
         _require(
-            min(self.lambda_coord, self.recon_weight, self.keypose_weight) >= 0,
+            min(self.lambda_coord, self.recon_weight, self.keypose_weight, self.contrast_weight)
+            >= 0,
             "loss weights must be >= 0",
         )
 

@@ -7,7 +7,8 @@ the last `pose_steps` updates, the pose is always given. Stage 2 freezes the enc
 caches its features, adds the adapter (variants other than `reactive`), trains only the adapter
 for a warm-up, then adapter + fusion + action head with L = L_act + lambda_coord * L_coord, the
 prompt built from the ground-truth coordinate p* (teacher forcing). `reactive` gets the same
-stage-2 budget on fusion + action head alone.
+stage-2 budget on fusion + action head alone. The variants with the coordinate in the prompt can
+add the coordinate contrast (contrast.py; off by default) to stage 2's loss.
 
 Stage 1 can also learn from recovery demonstrations (`recovery`: datasets of
 `taskanchor record-recovery`, where the expert takes over from a policy's states) and can start
@@ -43,6 +44,7 @@ from taskanchor.policy import (
 )
 from taskanchor.training.batches import Focus, sample_episode_steps, sample_frames
 from taskanchor.training.config import TrainConfig
+from taskanchor.training.contrast import contrast_losses, milestone_counts, neighbour_coordinates
 from taskanchor.training.data import DemoData, concatenate, load_demos
 from taskanchor.training.features import encode_all
 from taskanchor.training.focus import ambiguity, milestone_changes
@@ -81,14 +83,15 @@ class _Batches:
             state[torch.from_numpy(rng.random(len(frames)) < drop)] = 0.0
         return state, chunk
 
-    def prompts(self, frames: np.ndarray, with_coordinate: bool) -> list[str]:
+    def prompts(
+        self, frames: np.ndarray, with_coordinate: bool, coordinates: np.ndarray | None = None
+    ) -> list[str]:
+        """The frames' prompts, with p* in them unless other `coordinates` (B,) are given."""
         texts = self.data.instructions_of(frames)
         if not with_coordinate:
             return [build_prompt(t, None) for t in texts]
-        return [
-            build_prompt(t, float(p))
-            for t, p in zip(texts, self.data.coordinate[frames], strict=True)
-        ]
+        values = self.data.coordinate[frames] if coordinates is None else coordinates
+        return [build_prompt(t, float(p)) for t, p in zip(texts, values, strict=True)]
 
 
 def train(
@@ -112,6 +115,8 @@ def train(
     if backbone is not None and (pretrained or init):
         raise ValueError("backbone configures a new model; pretrained and init bring their own")
     config = config or TrainConfig()
+    if config.contrast_weight > 0 and not variant.uses_coordinate:
+        raise ValueError(f"the coordinate contrast needs the prompt's coordinate: {variant.value}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     (out / LOG_FILE).unlink(missing_ok=True)
@@ -386,9 +391,32 @@ def _stage2(
         torch.Generator().manual_seed(config.seed + 1),
     )
     episodes = config.batch_size // config.queries_per_episode
+    counts = milestone_counts(data)
+
+    def action_losses(
+        X: torch.Tensor, samples: np.ndarray, g: torch.Generator, r: np.random.Generator, k: int
+    ) -> dict[str, torch.Tensor]:
+        state, chunk = batches.targets(samples)
+        prompts = batches.prompts(samples, variant.uses_coordinate)  # teacher forcing: p*
+        if config.contrast_weight == 0:
+            return {"action_loss": backbone.action_loss(X, prompts, state, chunk, g, k)}
+        other, valid = neighbour_coordinates(data, samples, counts, r)
+        action_loss, contrast = contrast_losses(
+            backbone,
+            X,
+            prompts,
+            batches.prompts(samples, True, other),
+            state,
+            chunk,
+            torch.from_numpy(valid),
+            config.contrast_margin,
+            g,
+        )
+        return {"action_loss": action_loss, "contrast_loss": contrast}
 
     def losses(frames_or_steps, train: bool) -> dict[str, torch.Tensor]:
         g = generator if train else torch.Generator().manual_seed(0)
+        r = rng if train else np.random.default_rng(0)
         k = config.flow_samples if train else 1
         if adapter is None:
             frames = frames_or_steps
@@ -403,13 +431,13 @@ def _stage2(
             torch.from_numpy(steps.query),
         )
         X = out_.X_tilde if variant.uses_residual else features[steps.samples].float()
-        state, chunk = batches.targets(steps.samples)
-        prompts = batches.prompts(steps.samples, variant.uses_coordinate)  # teacher forcing: p*
-        action_loss = backbone.action_loss(X, prompts, state, chunk, g, k)
+        parts = action_losses(X, steps.samples, g, r, k)
         coord_loss = F.mse_loss(out_.p, torch.from_numpy(data.coordinate[steps.samples]))
         return {
-            "loss": action_loss + config.lambda_coord * coord_loss,
-            "action_loss": action_loss,
+            "loss": parts["action_loss"]
+            + config.lambda_coord * coord_loss
+            + config.contrast_weight * parts.get("contrast_loss", 0.0),
+            **parts,
             "coord_loss": coord_loss,
             "coord_mae": (out_.p - torch.from_numpy(data.coordinate[steps.samples]))
             .abs()

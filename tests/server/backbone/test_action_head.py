@@ -106,3 +106,16 @@ def test_the_condition_moves_every_query_of_the_chunk():
         plain = head.sample(noise, context, mask)
         conditioned = head.sample(noise, context, mask, torch.randn(1, 128))
     assert ((conditioned - plain).abs().amax(dim=-1) > 1e-4).all()  # each of the 20 steps
+
+
+def test_the_loss_is_the_mean_of_the_per_chunk_errors_at_its_draws():
+    torch.manual_seed(4)
+    head = FlowMatchingHead(BackboneConfig())
+    chunk, context = torch.randn(3, 20, 5), torch.randn(3, 2, 128)
+    mask = torch.ones(3, 2, dtype=torch.bool)
+    loss = head.loss(chunk, context, mask, torch.Generator().manual_seed(9))
+    draws = torch.Generator().manual_seed(9)
+    noise, tau = torch.randn(chunk.shape, generator=draws), torch.rand(3, generator=draws)
+    errors = head.errors(chunk, noise, tau, context, mask)
+    assert errors.shape == (3,) and (errors > 0).all()
+    torch.testing.assert_close(errors.mean(), loss)

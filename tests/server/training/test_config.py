@@ -22,6 +22,8 @@ from taskanchor.training import TrainConfig
         ("state_dropout", 1.0, "state_dropout"),
         ("pose_steps", -1, "pose_steps"),
         ("replan_stride", 9, "multiple of frame_stride"),
+        ("contrast_margin", -0.1, "contrast_margin"),
+        ("contrast_weight", -1.0, "loss weights"),
     ],
 )
 def test_a_bad_value_is_refused_with_its_name(field, value, message):
@@ -32,3 +34,8 @@ def test_a_bad_value_is_refused_with_its_name(field, value, message):
 def test_the_defaults_are_valid_and_round_trip_to_a_dict():
     config = TrainConfig()
     assert TrainConfig(**{**config.to_dict(), "betas": tuple(config.betas)}) == config
+
+
+def test_the_contrast_pairs_one_flow_draw_per_chunk():
+    with pytest.raises(ValueError, match="flow_samples must be 1"):
+        TrainConfig(contrast_weight=1.0, flow_samples=2)
