@@ -10,6 +10,8 @@ than under a neighbouring milestone's, p' = (m - 1) / M or (m + 1) / M, by a mar
     L_contrast = mean( relu(margin + e(a | p*) - e(a | p')) )
 
 where e is the flow-matching error of the chunk a, with the same noise and tau under both prompts.
+Measured on the suite (suite-notes.md, session 18) it makes the chunk follow the coordinate, but
+not toward the other stage's chunk, and the closed loop gets worse; so it is off by default.
 """
 
 from __future__ import annotations
