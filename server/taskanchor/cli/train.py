@@ -21,6 +21,7 @@ OVERRIDES = (
     ("focus_on", str, "what that share follows: ambiguity (of proprioception) or milestones"),
     ("contrast_weight", float, "the weight of the stage-2 coordinate contrast (default: off)"),
     ("contrast_margin", float, "its margin, in flow-matching error"),
+    ("twin_weight", float, "the weight of the stage-2 twin frames' loss (default: off)"),
     ("state_dropout", float, "the share of stage-1 samples with no proprioception, until..."),
     ("pose_steps", int, "...the last stage-1 updates, which always see the pose"),
     ("keypose_weight", float, "the weight of the stage-1 next-keypose loss"),
@@ -91,8 +92,11 @@ def run(args: argparse.Namespace) -> int:
         config = dataclasses.replace(config, **overrides)
     except ValueError as error:
         raise SystemExit(f"taskanchor train: {error}") from None
-    if config.contrast_weight > 0 and not Variant(args.variant).uses_coordinate:
-        raise SystemExit(f"taskanchor train: {args.variant} has no coordinate to contrast")
+    if (
+        max(config.contrast_weight, config.twin_weight) > 0
+        and not Variant(args.variant).uses_coordinate
+    ):
+        raise SystemExit(f"taskanchor train: {args.variant} has no coordinate to contrast or swap")
     if args.pretrained and (args.init or args.recovery):
         raise SystemExit(
             "taskanchor train: --pretrained skips stage 1; --init and --recovery apply to stage 1"

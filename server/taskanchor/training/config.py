@@ -28,6 +28,7 @@ class TrainConfig:
     focus_on: str = "ambiguity"  # what the focused share follows: "ambiguity" or "milestones"
     contrast_weight: float = 0.0  # stage 2: weight of the coordinate contrast (contrast.py)
     contrast_margin: float = 0.01  # by how much p* must explain the chunk better than p'
+    twin_weight: float = 0.0  # stage 2: weight of the twin frames' counterfactual loss (twins.py)
     adapter_warmup_steps: int = 200  # first stage-2 updates train only the adapter
     batch_size: int = 64  # samples per update (stage 2: episodes x queries)
     queries_per_episode: int = 8  # stage 2: replanning steps supervised per sampled episode
@@ -77,7 +78,13 @@ class TrainConfig:
         )
         _require(0.0 <= self.val_fraction < 0.5, "val_fraction must be in [0, 0.5)")
         _require(
-            min(self.lambda_coord, self.recon_weight, self.keypose_weight, self.contrast_weight)
+            min(
+                self.lambda_coord,
+                self.recon_weight,
+                self.keypose_weight,
+                self.contrast_weight,
+                self.twin_weight,
+            )
             >= 0,
             "loss weights must be >= 0",
         )

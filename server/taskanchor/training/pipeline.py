@@ -51,6 +51,7 @@ from taskanchor.training.focus import ambiguity, milestone_changes
 from taskanchor.training.keypose import POSE_DIMS, KeyposeHead, keypose_scale
 from taskanchor.training.loop import optimise
 from taskanchor.training.reconstruction import GridDecoder, reconstruction_loss
+from taskanchor.training.twins import twin_frames
 
 STAGE1_DIR = "stage1"
 LOG_FILE = "train_log.jsonl"
@@ -115,8 +116,10 @@ def train(
     if backbone is not None and (pretrained or init):
         raise ValueError("backbone configures a new model; pretrained and init bring their own")
     config = config or TrainConfig()
-    if config.contrast_weight > 0 and not variant.uses_coordinate:
-        raise ValueError(f"the coordinate contrast needs the prompt's coordinate: {variant.value}")
+    if max(config.contrast_weight, config.twin_weight) > 0 and not variant.uses_coordinate:
+        raise ValueError(
+            f"the coordinate contrast and the twins' loss need a coordinate: {variant.value}"
+        )
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     (out / LOG_FILE).unlink(missing_ok=True)
@@ -392,6 +395,22 @@ def _stage2(
     )
     episodes = config.batch_size // config.queries_per_episode
     counts = milestone_counts(data)
+    twins = twin_frames(data, features, config.memory_stride) if config.twin_weight > 0 else None
+    if twins is not None and progress:
+        print(f"twin frames: {np.mean(twins >= 0):.1%} of the frames", file=sys.stderr)
+
+    def twin_loss(X: torch.Tensor, samples: np.ndarray, g: torch.Generator) -> torch.Tensor:
+        """The flow loss of the twins' chunks from the samples' own inputs, under the twins'
+        coordinates; 0 for a batch with no twin."""
+        rows = np.flatnonzero(twins[samples] >= 0)
+        if not len(rows):
+            return X.new_zeros(())
+        own, twin = samples[rows], twins[samples[rows]]
+        norm = policy.normalizer
+        raw_state = torch.from_numpy(data.state[own])
+        chunk = norm.action(torch.from_numpy(data.chunks[twin]), raw_state)
+        prompts = batches.prompts(own, True, data.coordinate[twin])
+        return backbone.action_loss(X[rows], prompts, norm.state(raw_state), chunk, g)
 
     def action_losses(
         X: torch.Tensor, samples: np.ndarray, g: torch.Generator, r: np.random.Generator, k: int
@@ -432,11 +451,14 @@ def _stage2(
         )
         X = out_.X_tilde if variant.uses_residual else features[steps.samples].float()
         parts = action_losses(X, steps.samples, g, r, k)
+        if twins is not None:
+            parts["twin_loss"] = twin_loss(X, steps.samples, g)
         coord_loss = F.mse_loss(out_.p, torch.from_numpy(data.coordinate[steps.samples]))
         return {
             "loss": parts["action_loss"]
             + config.lambda_coord * coord_loss
-            + config.contrast_weight * parts.get("contrast_loss", 0.0),
+            + config.contrast_weight * parts.get("contrast_loss", 0.0)
+            + config.twin_weight * parts.get("twin_loss", 0.0),
             **parts,
             "coord_loss": coord_loss,
             "coord_mae": (out_.p - torch.from_numpy(data.coordinate[steps.samples]))

@@ -13,9 +13,10 @@ from taskanchor.cli import main
         (["--variant", "taskanchor", "--contrast-weight", "1", "--flow-samples", "2"], "flow_"),
         (["--variant", "visual-only", "--contrast-weight", "1"], "no coordinate to contrast"),
         (["--variant", "taskanchor", "--contrast-margin", "-1"], "contrast_margin"),
+        (["--variant", "reactive", "--twin-weight", "1"], "no coordinate"),
     ],
 )
-def test_a_contrast_that_cannot_train_is_refused(tmp_path, flags, message):
+def test_a_stage_two_loss_that_cannot_train_is_refused(tmp_path, flags, message):
     argv = ["train", "--data", str(tmp_path / "none"), "--out", str(tmp_path / "run"), *flags]
     with pytest.raises(SystemExit, match=message):
         main(argv)

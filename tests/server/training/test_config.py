@@ -24,6 +24,7 @@ from taskanchor.training import TrainConfig
         ("replan_stride", 9, "multiple of frame_stride"),
         ("contrast_margin", -0.1, "contrast_margin"),
         ("contrast_weight", -1.0, "loss weights"),
+        ("twin_weight", -1.0, "loss weights"),
     ],
 )
 def test_a_bad_value_is_refused_with_its_name(field, value, message):

@@ -129,15 +129,16 @@ def test_a_visual_skip_model_trains_through_both_stages_and_loads_with_its_archi
         demos,
         Variant.TASKANCHOR,
         tmp_path / "run",
-        dataclasses.replace(QUICK, contrast_weight=0.5),
+        dataclasses.replace(QUICK, contrast_weight=0.5, twin_weight=0.5),
         progress=False,
         backbone=BackboneConfig(visual_skip=True),
     )
     stage1 = _rows(result.log, "stage1-pose-blanked") + _rows(result.log, "stage1")
     for rows in (stage1, _rows(result.log, "stage2-taskanchor")):
         assert rows[-1]["val_action_loss"] < rows[0]["val_action_loss"], rows[0]["stage"]
-    # the coordinate contrast trained alongside, and is logged with the validation losses
-    assert all(np.isfinite(r["val_contrast_loss"]) for r in _rows(result.log, "stage2-taskanchor"))
+    # the coordinate contrast and the twins' loss trained alongside, logged with the validation
+    for row in _rows(result.log, "stage2-taskanchor"):
+        assert np.isfinite(row["val_contrast_loss"]) and np.isfinite(row["val_twin_loss"])
     for folder in (result.out, result.out / "stage1"):
         assert load_checkpoint(folder).backbone.config.visual_skip
     with pytest.raises(ValueError, match="bring their own"):
