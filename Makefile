@@ -58,16 +58,22 @@ EVAL_EPISODES ?= 50
 demos: $(DEV_STAMP)
 	$(BIN)/taskanchor-sim record --task all --episodes 150 --seed-start 0 --out $(DEMOS) --workers 2
 
-# Stage 1 + stage 2 of the TaskAnchor variant with the visual skip, installed as the server's default.
+# Stage 1 + stage 2 of the TaskAnchor variant with the visual skip (the session-16 default, kept
+# for its stage 1), then stage 2 again with the twins' loss: the server's default since session 19.
 default-policy: $(DEV_STAMP)
-	$(BIN)/taskanchor train --data $(DEMOS) --variant taskanchor --visual-skip --out $(RUNS)/taskanchor
+	$(BIN)/taskanchor train --data $(DEMOS) --variant taskanchor --visual-skip --out $(RUNS)/taskanchor-base
+	$(BIN)/taskanchor train --data $(DEMOS) --variant taskanchor --pretrained $(RUNS)/taskanchor-base/stage1 \
+		--twin-weight 0.3 --stage2-steps 1500 --out $(RUNS)/taskanchor
 	install -m 644 $(RUNS)/taskanchor/config.json $(RUNS)/taskanchor/model.safetensors server/taskanchor/policies/default/
 
-# The baseline and the ablations from the same stage-1 VLA, then every variant on the eval seeds.
+# The baseline (the default's stage-2 budget) and the ablations (the 1,000 updates they were last
+# measured at, suite-notes.md session 19) from the same stage-1 VLA, then every variant on the eval seeds.
 suite: $(DEV_STAMP)
-	for v in reactive coord-only visual-only; do \
+	$(BIN)/taskanchor train --data $(DEMOS) --variant reactive --out $(RUNS)/reactive \
+		--pretrained $(RUNS)/taskanchor-base/stage1 --stage2-steps 1500
+	for v in coord-only visual-only; do \
 		$(BIN)/taskanchor train --data $(DEMOS) --variant $$v --out $(RUNS)/$$v \
-			--pretrained $(RUNS)/taskanchor/stage1 || exit 1; \
+			--pretrained $(RUNS)/taskanchor-base/stage1 || exit 1; \
 	done
 	for v in taskanchor reactive coord-only visual-only; do \
 		$(BIN)/taskanchor evaluate --checkpoint $(RUNS)/$$v --episodes $(EVAL_EPISODES) \
