@@ -6,8 +6,6 @@ episode): a closed-loop comparison would let float32 rounding, amplified by the 
 head, move the two episodes apart, and then compare different observations.
 """
 
-import dataclasses
-
 import numpy as np
 import pytest
 import torch
@@ -62,8 +60,9 @@ def test_serving_and_reference_memory_paths_evaluate_alike(task, seed):
 @pytest.mark.parametrize("task, seed", [("PutBackBlock", 10_000), ("Checkout", 10_001)])
 def test_closed_loop_episodes_of_both_paths_end_alike(task, seed):
     """Each path driving its own episode: the actions part after some calls (float32 rounding,
-    amplified), but the evaluation result (success, stages, failure) is the same; the step at
-    which an episode ends moves with the actions, so it is left out."""
+    amplified), but the evaluation result, what SR, TSR and CSR are computed from, is the same;
+    the step at which an episode ends and the guard that ends a failing one move with the
+    actions, so they are left out."""
     torch.set_num_threads(1)
     results = []
     for path in ("serving", "reference"):
@@ -74,5 +73,5 @@ def test_closed_loop_episodes_of_both_paths_end_alike(task, seed):
         )
         session = InProcessSession(policy, TASKS[task].instruction, seed)
         result = run_episode(task, seed, session, protocol).result
-        results.append(dataclasses.replace(result, steps=0))
+        results.append((result.success, result.goal_reached, result.stages_completed))
     assert results[0] == results[1]

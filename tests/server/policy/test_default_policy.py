@@ -20,9 +20,11 @@ def test_the_default_policy_is_a_trained_taskanchor_model_of_every_task():
 
 
 def test_the_default_policy_reads_the_views_keypoints_in_its_action_head():
-    config = json.loads((DEFAULT_DIR / CONFIG_FILE).read_text())
+    training = json.loads((DEFAULT_DIR / CONFIG_FILE).read_text())["training"]
     assert load_policy("default").backbone.config.visual_skip
-    assert "--visual-skip" in config["training"]["command"]
+    # a stage 2 started from a pretrained stage 1 inherits the skip from it
+    pretrained = f"--pretrained {training['pretrained']}"
+    assert "--visual-skip" in training["command"] or pretrained in training["command"]
 
 
 def test_the_default_policy_is_small_and_says_how_it_was_made():
