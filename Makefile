@@ -66,15 +66,15 @@ default-policy: $(DEV_STAMP)
 		--twin-weight 0.3 --stage2-steps 1500 --out $(RUNS)/taskanchor
 	install -m 644 $(RUNS)/taskanchor/config.json $(RUNS)/taskanchor/model.safetensors server/taskanchor/policies/default/
 
-# The baseline (the default's stage-2 budget) and the ablations (the 1,000 updates they were last
-# measured at, suite-notes.md session 19) from the same stage-1 VLA, then every variant on the eval seeds.
+# The baseline and the ablations from the same stage-1 VLA with the default's stage-2 budget
+# (1,500 updates; the twins' loss where the variant has a coordinate), then every variant on the eval seeds.
 suite: $(DEV_STAMP)
 	$(BIN)/taskanchor train --data $(DEMOS) --variant reactive --out $(RUNS)/reactive \
 		--pretrained $(RUNS)/taskanchor-base/stage1 --stage2-steps 1500
-	for v in coord-only visual-only; do \
-		$(BIN)/taskanchor train --data $(DEMOS) --variant $$v --out $(RUNS)/$$v \
-			--pretrained $(RUNS)/taskanchor-base/stage1 || exit 1; \
-	done
+	$(BIN)/taskanchor train --data $(DEMOS) --variant coord-only --out $(RUNS)/coord-only \
+		--pretrained $(RUNS)/taskanchor-base/stage1 --stage2-steps 1500 --twin-weight 0.3
+	$(BIN)/taskanchor train --data $(DEMOS) --variant visual-only --out $(RUNS)/visual-only \
+		--pretrained $(RUNS)/taskanchor-base/stage1 --stage2-steps 1500
 	for v in taskanchor reactive coord-only visual-only; do \
 		$(BIN)/taskanchor evaluate --checkpoint $(RUNS)/$$v --episodes $(EVAL_EPISODES) \
 			--seed-start 10000 --json $(RUNS)/eval/$$v.json || exit 1; \
