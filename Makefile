@@ -59,22 +59,23 @@ demos: $(DEV_STAMP)
 	$(BIN)/taskanchor-sim record --task all --episodes 150 --seed-start 0 --out $(DEMOS) --workers 2
 
 # Stage 1 + stage 2 of the TaskAnchor variant with the visual skip (the session-16 default, kept
-# for its stage 1), then stage 2 again with the twins' loss: the server's default since session 19.
+# for its stage 1), then stage 2 again with the twins' loss and 3,000 updates: the server's default
+# since session 22.
 default-policy: $(DEV_STAMP)
 	$(BIN)/taskanchor train --data $(DEMOS) --variant taskanchor --visual-skip --out $(RUNS)/taskanchor-base
 	$(BIN)/taskanchor train --data $(DEMOS) --variant taskanchor --pretrained $(RUNS)/taskanchor-base/stage1 \
-		--twin-weight 0.3 --stage2-steps 1500 --out $(RUNS)/taskanchor
+		--twin-weight 0.3 --stage2-steps 3000 --out $(RUNS)/taskanchor
 	install -m 644 $(RUNS)/taskanchor/config.json $(RUNS)/taskanchor/model.safetensors server/taskanchor/policies/default/
 
 # The baseline and the ablations from the same stage-1 VLA with the default's stage-2 budget
-# (1,500 updates; the twins' loss where the variant has a coordinate), then every variant on the eval seeds.
+# (3,000 updates; the twins' loss where the variant has a coordinate), then every variant on the eval seeds.
 suite: $(DEV_STAMP)
 	$(BIN)/taskanchor train --data $(DEMOS) --variant reactive --out $(RUNS)/reactive \
-		--pretrained $(RUNS)/taskanchor-base/stage1 --stage2-steps 1500
+		--pretrained $(RUNS)/taskanchor-base/stage1 --stage2-steps 3000
 	$(BIN)/taskanchor train --data $(DEMOS) --variant coord-only --out $(RUNS)/coord-only \
-		--pretrained $(RUNS)/taskanchor-base/stage1 --stage2-steps 1500 --twin-weight 0.3
+		--pretrained $(RUNS)/taskanchor-base/stage1 --stage2-steps 3000 --twin-weight 0.3
 	$(BIN)/taskanchor train --data $(DEMOS) --variant visual-only --out $(RUNS)/visual-only \
-		--pretrained $(RUNS)/taskanchor-base/stage1 --stage2-steps 1500
+		--pretrained $(RUNS)/taskanchor-base/stage1 --stage2-steps 3000
 	for v in taskanchor reactive coord-only visual-only; do \
 		$(BIN)/taskanchor evaluate --checkpoint $(RUNS)/$$v --episodes $(EVAL_EPISODES) \
 			--seed-start 10000 --json $(RUNS)/eval/$$v.json || exit 1; \
