@@ -58,11 +58,11 @@ EVAL_EPISODES ?= 50
 demos: $(DEV_STAMP)
 	$(BIN)/taskanchor-sim record --task all --episodes 150 --seed-start 0 --out $(DEMOS) --workers 2
 
-# Stage 1 + stage 2 of the TaskAnchor variant with the visual skip (the session-16 default, kept
-# for its stage 1), then stage 2 again with the twins' loss and 3,000 updates: the server's default
-# since session 22.
+# Stage 1 alone (the reactive VLA with the visual skip), then stage 2 of TaskAnchor with the
+# twins' loss and 3,000 updates: the server's default since session 22.
 default-policy: $(DEV_STAMP)
-	$(BIN)/taskanchor train --data $(DEMOS) --variant taskanchor --visual-skip --out $(RUNS)/taskanchor-base
+	$(BIN)/taskanchor train --data $(DEMOS) --variant taskanchor --visual-skip --stage2-steps 0 \
+		--out $(RUNS)/taskanchor-base
 	$(BIN)/taskanchor train --data $(DEMOS) --variant taskanchor --pretrained $(RUNS)/taskanchor-base/stage1 \
 		--twin-weight 0.3 --stage2-steps 3000 --out $(RUNS)/taskanchor
 	install -m 644 $(RUNS)/taskanchor/config.json $(RUNS)/taskanchor/model.safetensors server/taskanchor/policies/default/

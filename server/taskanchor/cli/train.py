@@ -12,7 +12,7 @@ from taskanchor.policy import Variant
 # TrainConfig fields the command line can override: (field, type, what it is)
 OVERRIDES = (
     ("stage1_steps", int, "the number of stage-1 updates"),
-    ("stage2_steps", int, "the number of stage-2 updates"),
+    ("stage2_steps", int, "the number of stage-2 updates (0: stage 1 alone, in OUT/stage1)"),
     ("seed", int, "the training seed"),
     ("lr", float, "the peak learning rate"),
     ("flow_samples", int, "the (noise, tau) draws per chunk in the flow loss"),
@@ -97,6 +97,10 @@ def run(args: argparse.Namespace) -> int:
         and not Variant(args.variant).uses_coordinate
     ):
         raise SystemExit(f"taskanchor train: {args.variant} has no coordinate to contrast or swap")
+    if args.pretrained and config.stage2_steps == 0:
+        raise SystemExit(
+            "taskanchor train: --pretrained skips stage 1 and --stage2-steps is 0: nothing to train"
+        )
     if args.pretrained and (args.init or args.recovery):
         raise SystemExit(
             "taskanchor train: --pretrained skips stage 1; --init and --recovery apply to stage 1"

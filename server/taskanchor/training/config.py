@@ -22,7 +22,7 @@ class TrainConfig:
     recovery_steps: int = 1500  # stage-1 updates after each round, on demos + recovery data
     recovery_seed_start: int = 20_000  # apart from the demonstrations' and evaluation's seeds
     max_handover_calls: int = 10  # the policy runs 1..N executed chunks before the handover
-    stage2_steps: int = 1000  # post-training on frozen visual features (every variant)
+    stage2_steps: int = 1000  # post-training on frozen visual features (every variant); 0: none
     focus_fraction: float = 0.0  # share of each batch drawn by `focus_on` (focus.py)
     focus_neighbours: int = 16  # nearest frames in state that the ambiguity compares with
     focus_on: str = "ambiguity"  # what the focused share follows: "ambiguity" or "milestones"
@@ -48,7 +48,7 @@ class TrainConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        _require(self.stage1_steps >= 0 and self.stage2_steps >= 1, "step counts must be positive")
+        _require(self.stage1_steps >= 0 and self.stage2_steps >= 0, "step counts must be >= 0")
         _require(
             self.recovery_rounds >= 0 and self.recovery_episodes >= 1 and self.recovery_steps >= 1,
             "recovery rounds must be >= 0, their episodes and updates >= 1",

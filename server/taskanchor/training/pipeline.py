@@ -108,6 +108,7 @@ def train(
 ) -> TrainResult:
     """`data_dir`: one demonstration dataset, or several trained on as one.
     `pretrained`: skip stage 1 and start stage 2 from this stage-1 checkpoint.
+    `config.stage2_steps == 0`: stage 1 alone; the result is the checkpoint OUT/stage1.
     `init`: start stage 1 from this stage-1 checkpoint; `recovery`: extra stage-1 datasets.
     `backbone`: the architecture of a new model (default BackboneConfig()); a pretrained or
     init checkpoint brings its own."""
@@ -116,6 +117,8 @@ def train(
     if backbone is not None and (pretrained or init):
         raise ValueError("backbone configures a new model; pretrained and init bring their own")
     config = config or TrainConfig()
+    if pretrained and config.stage2_steps == 0:
+        raise ValueError("pretrained skips stage 1 and stage2_steps is 0: nothing to train")
     if max(config.contrast_weight, config.twin_weight) > 0 and not variant.uses_coordinate:
         raise ValueError(
             f"the coordinate contrast and the twins' loss need a coordinate: {variant.value}"
@@ -166,6 +169,9 @@ def train(
         save_checkpoint(reference, out / STAGE1_DIR, training=provenance)
         wall["record_recovery"] = run.record_s
     wall["stage1"] = time.perf_counter() - t - wall.get("record_recovery", 0.0)
+    if config.stage2_steps == 0:
+        wall["total"] = sum(wall.values())
+        return TrainResult(policy=reference.eval(), out=out / STAGE1_DIR, log=log, wall_s=wall)
 
     t = time.perf_counter()
     features = encode_all(reference.backbone, data.images, progress=progress)

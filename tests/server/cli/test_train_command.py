@@ -14,6 +14,7 @@ from taskanchor.cli import main
         (["--variant", "visual-only", "--contrast-weight", "1"], "no coordinate to contrast"),
         (["--variant", "taskanchor", "--contrast-margin", "-1"], "contrast_margin"),
         (["--variant", "reactive", "--twin-weight", "1"], "no coordinate"),
+        (["--variant", "reactive", "--pretrained", "x", "--stage2-steps", "0"], "nothing to"),
     ],
 )
 def test_a_stage_two_loss_that_cannot_train_is_refused(tmp_path, flags, message):

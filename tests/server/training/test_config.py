@@ -10,7 +10,7 @@ from taskanchor.training import TrainConfig
 @pytest.mark.parametrize(
     ("field", "value", "message"),
     [
-        ("stage2_steps", 0, "step counts"),
+        ("stage2_steps", -1, "step counts"),
         ("adapter_warmup_steps", 2000, "warm-up"),
         ("batch_size", 60, "multiple of queries"),
         ("recovery_rounds", -1, "recovery rounds"),

@@ -150,3 +150,29 @@ def test_a_visual_skip_model_trains_through_both_stages_and_loads_with_its_archi
             init=result.out / "stage1",
             backbone=BackboneConfig(visual_skip=True),
         )
+
+
+def test_zero_stage_two_updates_write_the_stage_one_checkpoint_a_full_run_writes(demos, tmp_path):
+    from taskanchor.policy import Variant
+    from taskanchor.training import QUICK, train
+
+    quick_stage1 = dataclasses.replace(QUICK, stage2_steps=0, adapter_warmup_steps=0)
+    alone = train(demos, Variant.TASKANCHOR, tmp_path / "alone", quick_stage1, progress=False)
+    assert alone.out == tmp_path / "alone" / "stage1"
+    assert not (tmp_path / "alone" / "config.json").exists()  # no untrained adapter is saved
+    assert {row["stage"] for row in alone.log} == {"stage1-pose-blanked", "stage1"}
+    assert "stage2" not in alone.wall_s
+
+    full = train(demos, Variant.TASKANCHOR, tmp_path / "full", QUICK, progress=False)
+    before = load_checkpoint(alone.out).backbone.state_dict()
+    after = load_checkpoint(full.out / "stage1").backbone.state_dict()
+    assert before.keys() == after.keys()
+    assert all(np.array_equal(before[k], after[k]) for k in before)
+    with pytest.raises(ValueError, match="nothing to train"):
+        train(
+            demos,
+            Variant.TASKANCHOR,
+            tmp_path / "x",
+            quick_stage1,
+            pretrained=alone.out,
+        )
