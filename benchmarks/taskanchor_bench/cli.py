@@ -10,10 +10,10 @@ import shlex
 import sys
 from collections.abc import Sequence
 
-from taskanchor_bench import first_reach, intervention, open_loop, suite
+from taskanchor_bench import first_reach, intervention, open_loop, suite, train_profile
 from taskanchor_bench.latency import command as latency
 
-COMMANDS = (latency, suite, intervention, open_loop, first_reach)
+COMMANDS = (latency, suite, intervention, open_loop, first_reach, train_profile)
 # name -> (module with `main(argv)`, help); their modules parse their own arguments.
 DELEGATED = {
     "render": ("taskanchor_bench.render", "rendering cost of the simulation suite"),

@@ -90,12 +90,26 @@ class TrainConfig:
         )
 
     @property
+    def stage1_phases(self) -> tuple[int, int]:
+        """Stage-1 updates with the pose blanked in a `state_dropout` share of the samples, then
+        with the pose always given: blanking makes the policy read its images, the second phase
+        restores the precision that the pose gives (suite-notes.md, session 11)."""
+        posed = self.stage1_steps if self.state_dropout == 0 else self.pose_steps
+        posed = min(posed, self.stage1_steps)
+        return self.stage1_steps - posed, posed
+
+    @property
     def memory_stride(self) -> int:
         """Stored frames between two memory frames."""
         return self.replan_stride // self.frame_stride
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
+        """The inverse of `to_dict`, e.g. of the config a checkpoint's training record keeps."""
+        return cls(**{**data, "betas": tuple(data["betas"])})
 
 
 QUICK = TrainConfig(

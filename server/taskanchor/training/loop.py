@@ -15,6 +15,7 @@ from tqdm import tqdm
 from taskanchor.training.config import TrainConfig
 
 StepFn = Callable[[int], dict[str, torch.Tensor]]  # step -> losses; "loss" is minimised
+UPDATE = "update"  # each update runs in a profiler range named "STAGE update"
 
 
 def lr_factor(step: int, warmup: int, total: int, floor: float = 0.1) -> float:
@@ -47,12 +48,14 @@ def optimise(
     start = time.perf_counter()
     bar = tqdm(range(steps), desc=stage, disable=not progress, dynamic_ncols=True)
     for step in bar:
-        optimizer.zero_grad(set_to_none=True)
-        losses = step_fn(step)
-        losses["loss"].backward()
-        torch.nn.utils.clip_grad_norm_([p for p in params if p.grad is not None], config.grad_clip)
-        optimizer.step()
-        schedule.step()
+        with torch.profiler.record_function(f"{stage} {UPDATE}"):
+            optimizer.zero_grad(set_to_none=True)
+            losses = step_fn(step)
+            losses["loss"].backward()
+            trained = [p for p in params if p.grad is not None]
+            torch.nn.utils.clip_grad_norm_(trained, config.grad_clip)
+            optimizer.step()
+            schedule.step()
         for name, value in losses.items():
             window.setdefault(name, []).append(float(value.detach()))
         if (step + 1) % config.log_every == 0 or step + 1 == steps:

@@ -55,6 +55,12 @@ from taskanchor.training.twins import twin_frames
 
 STAGE1_DIR = "stage1"
 LOG_FILE = "train_log.jsonl"
+# The stages' names in the log and in the loop's profiler ranges (loop.UPDATE).
+STAGE1_BLANKED, STAGE1_POSED = "stage1-pose-blanked", "stage1"
+
+
+def stage2_name(variant: Variant) -> str:
+    return f"stage2-{variant.value}"
 
 
 @dataclass(frozen=True)
@@ -228,11 +234,11 @@ def _stage1_rounds(
             both, backbone_config, ids, val_ids, config, out, progress, policy, steps, name, drop
         )
 
-    blanked, posed = _stage1_phases(config)
+    blanked, posed = config.stage1_phases
     policy, log = start, []
     if blanked:
-        policy, log = run(policy, blanked, "stage1-pose-blanked", config.state_dropout)
-    policy, rows = run(policy, posed, "stage1")
+        policy, log = run(policy, blanked, STAGE1_BLANKED, config.state_dropout)
+    policy, rows = run(policy, posed, STAGE1_POSED)
     log += rows
     tasks = [t for t in TASKS if TASKS[t].instruction in data.instructions]
     for r in range(1, config.recovery_rounds + 1):
@@ -257,15 +263,6 @@ def _stage1_rounds(
         log += rows
     episodes = sum(e.num_episodes for e in extra)
     return _Stage1Run(policy, log, recovery, episodes, record_s)
-
-
-def _stage1_phases(config: TrainConfig) -> tuple[int, int]:
-    """Updates with the pose blanked in a `state_dropout` share of the samples, then with the
-    pose always given: blanking makes the policy read its images, the second phase restores
-    the precision that the pose gives (suite-notes.md, session 11)."""
-    posed = config.stage1_steps if config.state_dropout == 0 else config.pose_steps
-    posed = min(posed, config.stage1_steps)
-    return config.stage1_steps - posed, posed
 
 
 def _stage1(
@@ -508,7 +505,7 @@ def _stage2(
         step,
         config.stage2_steps,
         config,
-        f"stage2-{variant.value}",
+        stage2_name(variant),
         out / LOG_FILE,
         validate if val_batch is not None else None,
         progress,

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import pytest
 
 from taskanchor.training import TrainConfig
@@ -32,9 +34,9 @@ def test_a_bad_value_is_refused_with_its_name(field, value, message):
         TrainConfig(**{field: value})
 
 
-def test_the_defaults_are_valid_and_round_trip_to_a_dict():
-    config = TrainConfig()
-    assert TrainConfig(**{**config.to_dict(), "betas": tuple(config.betas)}) == config
+def test_the_defaults_are_valid_and_round_trip_through_json():
+    config = TrainConfig(twin_weight=0.3, stage2_steps=3000)
+    assert TrainConfig.from_dict(json.loads(json.dumps(config.to_dict()))) == config
 
 
 def test_the_contrast_pairs_one_flow_draw_per_chunk():
