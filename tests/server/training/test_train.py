@@ -7,7 +7,19 @@ import numpy as np
 import pytest
 
 from taskanchor.policy import PolicyInput, load_checkpoint
+from taskanchor.training.config import QUICK
 from taskanchor_sim.dataset import LeRobotDataset
+
+# Fewer updates than --quick, for the checks of what a run writes rather than what it learns.
+_FEW = dataclasses.replace(
+    QUICK,
+    stage1_steps=8,
+    pose_steps=4,
+    stage2_steps=6,
+    adapter_warmup_steps=2,
+    recovery_steps=4,
+    log_every=2,
+)
 
 
 def _rows(log, stage):
@@ -79,13 +91,13 @@ def test_quick_training_lowers_the_loss_and_writes_a_loadable_checkpoint(demos, 
 
 def test_a_recovery_round_continues_stage_one_on_demonstrations_and_recovery_data(demos, tmp_path):
     from taskanchor.policy import Variant
-    from taskanchor.training import QUICK, train
+    from taskanchor.training import train
 
-    config = dataclasses.replace(QUICK, recovery_rounds=1, state_dropout=0.0)
+    config = dataclasses.replace(_FEW, recovery_rounds=1, state_dropout=0.0)
     first = train(demos, Variant.REACTIVE, tmp_path / "first", config, progress=False)
     stages = [row["stage"] for row in first.log]
     # no pose blanking: stage 1 is one phase of every update
-    assert stages.count("stage1") == QUICK.stage1_steps // QUICK.log_every
+    assert stages.count("stage1") == config.stage1_steps // config.log_every
     assert {"stage1", "stage1-recovery1", "stage2-reactive"} == set(stages)
     recorded = first.out / "recovery-1"
     provenance = json.loads((first.out / "stage1" / "config.json").read_text())["training"]
@@ -97,7 +109,7 @@ def test_a_recovery_round_continues_stage_one_on_demonstrations_and_recovery_dat
         demos,
         Variant.REACTIVE,
         tmp_path / "second",
-        QUICK,
+        _FEW,
         progress=False,
         recovery=[recorded],
         init=first.out / "stage1",
@@ -123,7 +135,7 @@ def test_a_visual_skip_model_trains_through_both_stages_and_loads_with_its_archi
 ):
     from taskanchor.backbone import BackboneConfig
     from taskanchor.policy import Variant
-    from taskanchor.training import QUICK, train
+    from taskanchor.training import train
 
     result = train(
         demos,
@@ -154,16 +166,16 @@ def test_a_visual_skip_model_trains_through_both_stages_and_loads_with_its_archi
 
 def test_zero_stage_two_updates_write_the_stage_one_checkpoint_a_full_run_writes(demos, tmp_path):
     from taskanchor.policy import Variant
-    from taskanchor.training import QUICK, train
+    from taskanchor.training import train
 
-    quick_stage1 = dataclasses.replace(QUICK, stage2_steps=0, adapter_warmup_steps=0)
+    quick_stage1 = dataclasses.replace(_FEW, stage2_steps=0, adapter_warmup_steps=0)
     alone = train(demos, Variant.TASKANCHOR, tmp_path / "alone", quick_stage1, progress=False)
     assert alone.out == tmp_path / "alone" / "stage1"
     assert not (tmp_path / "alone" / "config.json").exists()  # no untrained adapter is saved
     assert {row["stage"] for row in alone.log} == {"stage1-pose-blanked", "stage1"}
     assert "stage2" not in alone.wall_s
 
-    full = train(demos, Variant.TASKANCHOR, tmp_path / "full", QUICK, progress=False)
+    full = train(demos, Variant.TASKANCHOR, tmp_path / "full", _FEW, progress=False)
     before = load_checkpoint(alone.out).backbone.state_dict()
     after = load_checkpoint(full.out / "stage1").backbone.state_dict()
     assert before.keys() == after.keys()
