@@ -7,7 +7,8 @@ export MUJOCO_GL ?= egl
 
 SERVE_STAMP := $(VENV)/.serve-installed
 DEV_STAMP := $(VENV)/.dev-installed
-PACKAGES := client/pyproject.toml server/pyproject.toml sim_clients/pyproject.toml benchmarks/pyproject.toml
+PACKAGES := client/pyproject.toml server/pyproject.toml data/pyproject.toml train/pyproject.toml \
+	sim_clients/pyproject.toml benchmarks/pyproject.toml
 
 .PHONY: serve test test-slow lint proto clean
 
@@ -25,7 +26,7 @@ $(DEV_STAMP): $(BIN)/python constraints.txt requirements-dev.txt $(PACKAGES)
 	bash scripts/system-deps.sh
 	$(PIP) install -c constraints.txt torch
 	$(PIP) install -c constraints.txt -r requirements-dev.txt \
-		-e "./client[grpc]" -e ./server -e ./sim_clients -e ./benchmarks
+		-e "./client[grpc]" -e ./server -e ./data -e ./train -e "./sim_clients[policy]" -e ./benchmarks
 	touch $(DEV_STAMP) $(SERVE_STAMP)
 
 serve: $(SERVE_STAMP)
@@ -58,27 +59,29 @@ EVAL_EPISODES ?= 50
 demos: $(DEV_STAMP)
 	$(BIN)/taskanchor-sim record --task all --episodes 150 --seed-start 0 --out $(DEMOS) --workers 2
 
-# Stage 1 alone (the reactive VLA with the visual skip), then stage 2 of TaskAnchor with the
-# twins' loss and 3,000 updates: the server's default since session 22.
+# The shipped default policy, by its recipe (train/taskanchor_train/recipes.py): stage 1 alone,
+# then TaskAnchor's stage 2 from it.
 default-policy: $(DEV_STAMP)
-	$(BIN)/taskanchor train --data $(DEMOS) --variant taskanchor --visual-skip --stage2-steps 0 \
+	$(BIN)/taskanchor-train --recipe default --data $(DEMOS) --stage2-steps 0 \
 		--out $(RUNS)/taskanchor-base
-	$(BIN)/taskanchor train --data $(DEMOS) --variant taskanchor --pretrained $(RUNS)/taskanchor-base/stage1 \
-		--twin-weight 0.3 --stage2-steps 3000 --out $(RUNS)/taskanchor
-	install -m 644 $(RUNS)/taskanchor/config.json $(RUNS)/taskanchor/model.safetensors server/taskanchor/policies/default/
+	$(BIN)/taskanchor-train --recipe default --data $(DEMOS) \
+		--pretrained $(RUNS)/taskanchor-base/stage1 --out $(RUNS)/taskanchor
+	install -m 644 $(RUNS)/taskanchor/config.json $(RUNS)/taskanchor/model.safetensors \
+		server/taskanchor/checkpoints/default/
 
-# The baseline and the ablations from the same stage-1 VLA with the default's stage-2 budget
-# (3,000 updates; the twins' loss where the variant has a coordinate), then every variant on the eval seeds.
+# The baseline and the ablations by their recipes, each a stage 2 from the default's stage 1, then
+# every variant in-process on the evaluation seeds, the suite page and the diagnostics.
+SUITE_VARIANTS := reactive coord-only visual-only
+
 suite: $(DEV_STAMP)
-	$(BIN)/taskanchor train --data $(DEMOS) --variant reactive --out $(RUNS)/reactive \
-		--pretrained $(RUNS)/taskanchor-base/stage1 --stage2-steps 3000
-	$(BIN)/taskanchor train --data $(DEMOS) --variant coord-only --out $(RUNS)/coord-only \
-		--pretrained $(RUNS)/taskanchor-base/stage1 --stage2-steps 3000 --twin-weight 0.3
-	$(BIN)/taskanchor train --data $(DEMOS) --variant visual-only --out $(RUNS)/visual-only \
-		--pretrained $(RUNS)/taskanchor-base/stage1 --stage2-steps 3000
-	for v in taskanchor reactive coord-only visual-only; do \
-		$(BIN)/taskanchor evaluate --checkpoint $(RUNS)/$$v --episodes $(EVAL_EPISODES) \
-			--seed-start 10000 --json $(RUNS)/eval/$$v.json || exit 1; \
+	for v in $(SUITE_VARIANTS); do \
+		$(BIN)/taskanchor-train --recipe $$v --data $(DEMOS) \
+			--pretrained $(RUNS)/taskanchor-base/stage1 --out $(RUNS)/$$v || exit 1; \
+	done
+	for v in taskanchor $(SUITE_VARIANTS); do \
+		$(BIN)/taskanchor-sim eval --checkpoint $(RUNS)/$$v --episodes $(EVAL_EPISODES) \
+			--seed-start 10000 --video-episodes 0 --no-reference --no-plots \
+			--out $(RUNS)/eval/$$v || exit 1; \
 	done
 	$(BIN)/taskanchor-bench suite --results $(RUNS)/eval --out benchmarks/results \
 		--notes benchmarks/results/suite-notes.md

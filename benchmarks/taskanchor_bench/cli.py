@@ -1,6 +1,6 @@
 """`taskanchor-bench`: the benchmarks. Each command module registers itself with an
-`add_parser(subparsers)` that sets `func`; `render` and `jitter` hand their arguments on to
-their modules' own `main(argv)`, which parse them."""
+`add_parser(subparsers)` that sets `func`; `render-cost`, `dataset-load` and `jitter` hand their
+arguments on to their modules' own `main(argv)`, which parse them."""
 
 from __future__ import annotations
 
@@ -16,7 +16,8 @@ from taskanchor_bench.latency import command as latency
 COMMANDS = (latency, suite, intervention, open_loop, first_reach, train_profile)
 # name -> (module with `main(argv)`, help); their modules parse their own arguments.
 DELEGATED = {
-    "render": ("taskanchor_bench.render", "rendering cost of the simulation suite"),
+    "render-cost": ("taskanchor_bench.render_cost", "rendering cost of the simulation suite"),
+    "dataset-load": ("taskanchor_bench.dataset_load", "loading cost of a LeRobot-v3 dataset"),
     "jitter": ("taskanchor_bench.runtime_jitter", "pacing jitter of the robot-loop runtime"),
 }
 

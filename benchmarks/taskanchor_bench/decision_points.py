@@ -14,14 +14,13 @@ from typing import Any
 
 import numpy as np
 
-from taskanchor.evaluation import InProcessSession, execution_protocol
-from taskanchor.policy import Policy, PolicyInput
-from taskanchor.serving.service import step_noise_seed
-from taskanchor.training.data import action_chunks
+from taskanchor.policy import Policy, PolicyInput, step_noise_seed
 from taskanchor_client.types import ActResult
 from taskanchor_sim.evaluation import run_episode
+from taskanchor_sim.evaluation.inprocess import InProcessSession, execution_protocol
 from taskanchor_sim.rollout import make_env, run_expert_episode
 from taskanchor_sim.tasks import TASKS
+from taskanchor_train.data import action_chunks
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,7 @@
-"""`taskanchor-bench suite`: the suite table of issue 5 from `taskanchor evaluate` results.
+"""`taskanchor-bench suite`: the suite table from `taskanchor-sim eval --checkpoint` results.
 
-Reads RESULTS/<variant>.json for the variants reactive, taskanchor, coord-only, visual-only (and
+Reads RESULTS/<variant>/results.json (what `taskanchor-sim eval --out RESULTS/<variant>` writes)
+for the variants reactive, taskanchor, coord-only, visual-only (and
 the training logs beside them when present) and writes a markdown report with SR, TSR and CSR
 per task and on average, the targets and whether they are met, the coordinate's error, and one
 figure of predicted p_t against p*_t per task.
@@ -20,16 +21,19 @@ VARIANTS = ("reactive", "taskanchor", "coord-only", "visual-only")
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("suite", help="write the suite report from evaluation results")
-    parser.add_argument("--results", type=Path, required=True, help="folder with <variant>.json")
+    parser.add_argument(
+        "--results", type=Path, required=True, help="folder with <variant>/results.json"
+    )
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results"))
     parser.add_argument("--notes", type=Path, help="a markdown file appended to the report")
     parser.set_defaults(func=run)
 
 
 def load(results: Path) -> dict[str, dict[str, Any]]:
-    found = {v: results / f"{v}.json" for v in VARIANTS if (results / f"{v}.json").is_file()}
+    paths = {v: results / v / "results.json" for v in VARIANTS}
+    found = {v: p for v, p in paths.items() if p.is_file()}
     if "taskanchor" not in found:
-        raise SystemExit(f"no taskanchor.json in {results}")
+        raise SystemExit(f"no taskanchor/results.json in {results}")
     return {v: json.loads(p.read_text()) for v, p in found.items()}
 
 

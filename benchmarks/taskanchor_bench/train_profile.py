@@ -38,10 +38,10 @@ from torch.profiler import ProfilerActivity, profile
 from taskanchor.backbone import BackboneConfig
 from taskanchor.policy import Variant
 from taskanchor.policy.checkpoint import DEFAULT_DIR, read_config
-from taskanchor.training.config import TrainConfig
-from taskanchor.training.loop import UPDATE
-from taskanchor.training.pipeline import STAGE1_BLANKED, STAGE1_POSED, stage2_name, train
 from taskanchor_bench.latency.machine import CpuAccount, git_state, machine, now_utc
+from taskanchor_train.config import TrainConfig
+from taskanchor_train.loop import UPDATE
+from taskanchor_train.pipeline import STAGE1_BLANKED, STAGE1_POSED, stage2_name, train
 
 KINDS = ("matrix products", "convolutions", "attention", "random numbers", "other")
 ARITHMETIC = KINDS[:3]
@@ -201,8 +201,6 @@ def profile_recipe(
     if "config" not in record.get("training", {}):
         raise ValueError(f"{checkpoint} records no training config: not trained by taskanchor")
     recipe = TrainConfig.from_dict(record["training"]["config"])
-    if recipe.recovery_rounds:
-        raise ValueError("a recipe with recovery rounds: their recording is not profiled")
     if batch_size is not None:
         recipe = dataclasses.replace(recipe, batch_size=batch_size)
     variant = Variant(record["variant"])

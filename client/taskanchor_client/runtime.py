@@ -2,9 +2,9 @@
 
 At each replanning point the policy gets the current observation and returns a chunk of
 `prediction` actions; the first `execution` of them are executed, one per control tick, the rest
-are dropped, and the policy is asked again (SPEC.md section 6). Observations between replanning
-points go only to the environment loop: they are never sent to the policy, so they are neither
-encoded nor added to the session's memory.
+are dropped, and the policy is asked again (docs/method.md section 6). Observations between
+replanning points go only to the environment loop: they are never sent to the policy, so they are
+neither encoded nor added to the session's memory.
 
     RMBENCH      = 30/30/30: predict 30, execute all 30, replan.
     ROBOMEMARENA = 20/10/10: predict 20, execute the first 10, drop 10..19, replan.

@@ -21,7 +21,8 @@ def _results(success: float) -> dict:
 def test_the_report_has_every_variant_and_says_which_targets_are_missed(tmp_path):
     rates = {"reactive": 0.1, "taskanchor": 0.9, "coord-only": 0.95, "visual-only": 0.5}
     for variant in VARIANTS:
-        (tmp_path / f"{variant}.json").write_text(json.dumps(_results(rates[variant])))
+        (tmp_path / variant).mkdir()
+        (tmp_path / variant / "results.json").write_text(json.dumps(_results(rates[variant])))
     out = tmp_path / "report"
     assert main(["suite", "--results", str(tmp_path), "--out", str(out)]) == 0
     report = (out / "suite.md").read_text()
@@ -45,7 +46,8 @@ def test_a_run_merged_from_per_task_evaluations_lists_each_command(tmp_path):
         "wall_s": 12.0,
         "finished": "today",
     }
-    (tmp_path / "taskanchor.json").write_text(json.dumps(results))
+    (tmp_path / "taskanchor").mkdir()
+    (tmp_path / "taskanchor" / "results.json").write_text(json.dumps(results))
     out = tmp_path / "report"
     assert main(["suite", "--results", str(tmp_path), "--out", str(out)]) == 0
     report = (out / "suite.md").read_text()

@@ -8,10 +8,10 @@ import pytest
 
 from taskanchor.policy import Variant
 from taskanchor.policy.checkpoint import random_default_policy, save_checkpoint
-from taskanchor.training.config import TrainConfig
 from taskanchor_bench.cli import main
 from taskanchor_bench.train_profile import KINDS, kind_of, recipe_phases
 from taskanchor_sim.cli import main as sim
+from taskanchor_train.config import TrainConfig
 
 
 @pytest.fixture(scope="module")

@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
+from taskanchor_data import LeRobotDataset
 from taskanchor_sim.cli import main
-from taskanchor_sim.dataset import LeRobotDataset
 from taskanchor_sim.tasks import TASKS
 
 

@@ -4,7 +4,7 @@ A cue must stay visible for at least 20 consecutive control steps (so it lands o
 replanning frames at a 10-step cadence), and every replanning frame that still shows it must
 come at least one executed chunk before the robot may move, so an open-loop chunk planned from
 that frame cannot carry the answer past the hold. Checked at both execution lengths of
-SPEC.md section 6: 10 steps (20/10/10) and 30 steps (30/30/30).
+docs/method.md section 6: 10 steps (20/10/10) and 30 steps (30/30/30).
 """
 
 from __future__ import annotations

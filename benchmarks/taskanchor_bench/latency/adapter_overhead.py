@@ -42,13 +42,13 @@ def paper_shapes(name: str, config: LatencyConfig) -> dict[str, Any]:
     generator = torch.Generator().manual_seed(1)
     adapter = paper_adapter(name, device)
     adapter_config = adapter.config
-    backbone = BackboneConfig(flow_ensemble=1)  # one flow sample per call, as pi0.5 takes
+    backbone = BackboneConfig()
     base = StandInBase(adapter_config.d_b, adapter_config.layout.num_tokens, backbone)
     base = base.to(device).eval()
     X = random_tokens(adapter, generator)
     memory = serving_memory(adapter, random_frames(adapter, config.overhead_frames, generator))
     state = torch.randn((1, backbone.state_dim), generator=generator).to(device)
-    noise = torch.randn((1, 1, backbone.horizon, backbone.action_dim), generator=generator)
+    noise = torch.randn((1, backbone.horizon, backbone.action_dim), generator=generator)
     noise = noise.to(device)
     plain_prompt = [build_prompt(INSTRUCTION, None)]
 

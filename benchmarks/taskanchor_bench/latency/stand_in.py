@@ -19,7 +19,7 @@ from taskanchor.backbone import BackboneConfig, SmallVLA
 
 
 class StandInBase(nn.Module):
-    """X: (B, T, d_b) visual tokens, prompts, state (B, state_dim), noise (B, K, H, A) -> actions"""
+    """X: (B, T, d_b) visual tokens, prompts, state (B, state_dim), noise (B, H, A) -> actions"""
 
     def __init__(self, d_b: int, num_tokens: int, backbone: BackboneConfig) -> None:
         super().__init__()

@@ -1,4 +1,5 @@
-"""The TaskAnchor adapter (SPEC.md section 2): CA-TTT blocks, memory, coordinate head, prompt."""
+"""The TaskAnchor adapter (docs/method.md section 2): CA-TTT blocks, memory, coordinate head,
+prompt."""
 
 from taskanchor.adapter.config import PRESETS, AdapterConfig, VisualLayout, preset
 from taskanchor.adapter.memory import HistoryBatch, MemoryBank, RunningSums, SumsBatch

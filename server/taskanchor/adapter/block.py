@@ -1,4 +1,5 @@
-"""One pre-norm CA-TTT block (SPEC.md section 2, paper appendix "CA-TTT Computation Details").
+"""One pre-norm CA-TTT block (docs/method.md section 2; the paper's appendix "CA-TTT Computation
+Details").
 
     Q = LN_z(Z) W_Q        K = RoPE(LN_m(M) W_K)        V = LN_m(M) W_V       (8 heads x 64)
     W^_i = W_i - eta * grad_i / (||grad_i|| + 1)          one step on L = (1/N) sum ||g(K) - V||^2

@@ -47,7 +47,7 @@ class VisualLayout:
 
 @dataclass(frozen=True)
 class AdapterConfig:
-    """Hyper-parameters of the TaskAnchor adapter (defaults: the paper's, SPEC.md section 2)."""
+    """Hyper-parameters of the TaskAnchor adapter (defaults: the paper's, docs/method.md sec. 2)."""
 
     d_b: int  # backbone visual feature width
     layout: VisualLayout

@@ -2,7 +2,7 @@
 
 Every token of memory frame i is rotated by angle i * theta_k. The index is absolute (frames
 since the episode started), never an age relative to "now": a frame's keys then never change
-once written, which is what lets the serving path keep running sums (SPEC.md section 2).
+once written, which is what lets the serving path keep running sums (docs/method.md section 2).
 """
 
 from __future__ import annotations

@@ -9,10 +9,7 @@ choice), or as the clean chunk a^ ("sample"), from which v = (a^ - x_tau) / (1 -
 define the same flow; "sample" regresses one fixed target at every tau and learns markedly
 faster from a few demonstrations on a CPU budget, so the small VLA uses it.
 
-Each call integrates K = `flow_ensemble` noise draws and returns the mean of the K chunks, an
-estimate of the expected chunk; the context is computed once and shared by the K draws. K = 1
-(one sample, as pi0.5 takes) is the default: K = 8 made the default policy's chunks more
-precise call by call but not its closed-loop episodes (suite-notes.md).
+Each call integrates one noise draw per sample, as pi0.5 does.
 
 With `visual_skip`, a `condition` (B, d) from each view's global token, which carries that
 view's soft-argmax keypoints (encoder.py), is added to every query of the chunk: a direct path
@@ -132,18 +129,14 @@ class FlowMatchingHead(nn.Module):
         context_mask: torch.Tensor,
         condition: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """Integrate each of K noise draws (B, K, H, A) to a chunk; their mean (B, H, A)."""
-        b, k = noise.shape[:2]
-        context = context.repeat_interleave(k, dim=0)  # (B * K, N, d)
-        context_mask = context_mask.repeat_interleave(k, dim=0)
-        condition = _repeat(condition, k)
+        """Integrate each sample's noise draw (B, H, A) to its chunk (B, H, A)."""
         steps = self.config.flow_steps
-        x = noise.flatten(0, 1)  # (B * K, H, A)
+        x = noise
         for i in range(steps):
             tau = torch.full((x.shape[0],), i / steps, device=x.device, dtype=x.dtype)
             output = self.network(x, tau, context, context_mask, condition)
             x = x + self.velocity(output, x, tau) / steps
-        return x.view(b, k, *x.shape[1:]).mean(dim=1)
+        return x
 
 
 def _repeat(condition: torch.Tensor | None, times: int) -> torch.Tensor | None:

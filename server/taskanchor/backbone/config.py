@@ -32,7 +32,6 @@ class BackboneConfig:
     max_text_len: int = 128  # prompt tokens (unknown words are spelled out byte by byte)
     vocabulary: tuple[str, ...] = ()  # words of the tokenizer beyond tags and digits
     flow_steps: int = 10  # Euler steps of the flow-matching sampler
-    flow_ensemble: int = 1  # flow samples per call; the chunk is their mean (action_head.py)
     flow_target: str = "sample"  # what the head's network outputs: "sample" (a^) or "velocity"
     visual_skip: bool = False  # the head's queries also read each view's global token directly
     dropout: float = 0.0
@@ -48,7 +47,6 @@ class BackboneConfig:
         )
         _require(self.d_model % self.heads == 0, "d_model must divide into heads")
         _require(self.horizon >= 1 and self.flow_steps >= 1, "horizon and flow_steps must be >= 1")
-        _require(self.flow_ensemble >= 1, "flow_ensemble must be >= 1")
         _require(
             self.state_dim >= 1 and self.action_dim >= 1, "state_dim and action_dim must be >= 1"
         )
@@ -74,6 +72,9 @@ class BackboneConfig:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> BackboneConfig:
         fields = dict(data)
+        # A retired experiment (docs/experiments.md): older checkpoints record it, switched off.
+        if fields.pop("flow_ensemble", 1) != 1:
+            raise ValueError("flow_ensemble is retired (docs/experiments.md): only 1 can load")
         fields["cameras"] = tuple(fields["cameras"])
         fields["channels"] = tuple(fields["channels"])
         fields["vocabulary"] = tuple(fields["vocabulary"])

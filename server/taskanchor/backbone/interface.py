@@ -22,8 +22,8 @@ class Backbone(Protocol):
     def sample_actions(
         self, X: torch.Tensor, prompts: Sequence[str], state: torch.Tensor, noise: torch.Tensor
     ) -> torch.Tensor:
-        """Action chunk from (visual tokens, prompt text, normalized state (B, S)) and K draws
-        of the sampler's noise (B, K, H, A), averaged  ->  normalized actions (B, H, A)"""
+        """Action chunk from (visual tokens, prompt text, normalized state (B, S)) and the
+        sampler's noise (B, H, A)  ->  normalized actions (B, H, A)"""
         ...
 
     def action_loss(

@@ -1,5 +1,5 @@
-"""`taskanchor`: the command line. Each subcommand lives in its own module with an
-`add_parser(subparsers)` that registers it and sets `func`."""
+"""`taskanchor`: the policy server's command line. Each subcommand lives in its own module with
+an `add_parser(subparsers)` that registers it and sets `func`."""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ import sys
 from collections.abc import Sequence
 
 from taskanchor import __version__
-from taskanchor.cli import adapter_info, evaluate, record_recovery, serve, train
+from taskanchor.cli import adapter_info, serve
 
-COMMANDS = (adapter_info, serve, train, record_recovery, evaluate)
+COMMANDS = (adapter_info, serve)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -14,6 +14,7 @@ from taskanchor.policy.interface import (
     PolicyInput,
     PolicyMetadata,
     PolicyOutput,
+    step_noise_seed,
 )
 from taskanchor.policy.variants import Variant
 from taskanchor.policy.vla_policy import VLAPolicy
@@ -32,4 +33,5 @@ __all__ = [
     "load_policy",
     "save_checkpoint",
     "small_adapter_config",
+    "step_noise_seed",
 ]

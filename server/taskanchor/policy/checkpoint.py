@@ -1,13 +1,12 @@
 """Policy checkpoints: `config.json` plus `model.safetensors` in one folder. Never pickle.
 
-The shipped default policy lives in `taskanchor/policies/default/`. Until a trained one is
+The shipped default policy lives in `taskanchor/checkpoints/default/`. Until a trained one is
 committed there, `load_policy("default")` builds a randomly initialised model of the same
 architecture and says so in its metadata (`trained: false`).
 """
 
 from __future__ import annotations
 
-import dataclasses
 import json
 from collections.abc import Sequence
 from pathlib import Path
@@ -26,11 +25,11 @@ from taskanchor.policy.vla_policy import VLAPolicy
 FORMAT = "taskanchor-policy"
 FORMAT_VERSION = 1
 CONFIG_FILE, WEIGHTS_FILE = "config.json", "model.safetensors"
-DEFAULT_DIR = Path(__file__).resolve().parent.parent / "policies" / "default"
+DEFAULT_DIR = Path(__file__).resolve().parent.parent / "checkpoints" / "default"
 RANDOM_DESCRIPTION = (
     "randomly initialised TaskAnchor policy: no trained default checkpoint installed"
 )
-EXECUTION = {"prediction": 20, "execution": 10, "replanning": 10}  # SPEC.md section 6, 20/10/10
+EXECUTION = {"prediction": 20, "execution": 10, "replanning": 10}  # docs/method.md section 6
 
 
 class CheckpointError(ValueError):
@@ -109,15 +108,11 @@ def load_checkpoint(
     directory: Path,
     memory_path: str = "serving",
     device: str = "cpu",
-    flow_ensemble: int | None = None,
 ) -> VLAPolicy:
-    """`flow_ensemble`: flow samples averaged per call instead of the checkpoint's own."""
     directory = Path(directory)
     config = read_config(directory)
     variant = Variant(config["variant"])
     backbone = BackboneConfig.from_dict(config["backbone"])
-    if flow_ensemble is not None:
-        backbone = dataclasses.replace(backbone, flow_ensemble=flow_ensemble)
     adapter = None if config["adapter"] is None else AdapterConfig.from_dict(config["adapter"])
     policy = build_policy(
         variant,
@@ -177,13 +172,10 @@ def load_policy(
     checkpoint: str | Path = "default",
     memory_path: str = "serving",
     device: str = "cpu",
-    flow_ensemble: int | None = None,
 ) -> VLAPolicy:
     """`"default"`: the shipped policy (random weights if none is installed); else a folder."""
     if str(checkpoint) == "default":
         if (DEFAULT_DIR / CONFIG_FILE).is_file():
-            return load_checkpoint(DEFAULT_DIR, memory_path, device, flow_ensemble)
-        if flow_ensemble is not None:
-            raise CheckpointError("no default policy installed: flow_ensemble cannot apply")
+            return load_checkpoint(DEFAULT_DIR, memory_path, device)
         return random_default_policy(memory_path=memory_path, device=device)
-    return load_checkpoint(Path(checkpoint), memory_path, device, flow_ensemble)
+    return load_checkpoint(Path(checkpoint), memory_path, device)

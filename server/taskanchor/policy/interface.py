@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -10,6 +11,13 @@ from typing import Any, Protocol
 import numpy as np
 
 PROTOCOL_VERSION = "1"
+
+
+def step_noise_seed(seed: int, step: int) -> int:
+    """The action head's noise seed of one step: a stable hash of (session seed, step) in
+    [0, 2**63), so a reply depends on neither its batch nor the server that computed it."""
+    message = seed.to_bytes(8, "big") + step.to_bytes(8, "big")
+    return int.from_bytes(hashlib.blake2b(message, digest_size=8).digest(), "big") >> 1
 
 
 @dataclass(frozen=True)

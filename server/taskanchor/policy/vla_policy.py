@@ -155,10 +155,10 @@ class VLAPolicy(nn.Module):
         return torch.from_numpy(np.stack(arrays).astype(np.float32)).to(self.device)
 
     def _noise(self, seeds: Sequence[int]) -> torch.Tensor:
-        """(B, K, H, A): each session's K draws from its own seed, so a reply does not depend
-        on its batch."""
+        """(B, H, A): each session's draw from its own seed, so a reply does not depend on its
+        batch."""
         config = self.backbone.config
-        shape = (config.flow_ensemble, config.horizon, config.action_dim)
+        shape = (config.horizon, config.action_dim)
         noise = [torch.randn(shape, generator=torch.Generator().manual_seed(s)) for s in seeds]
         return torch.stack(noise).to(self.device)
 

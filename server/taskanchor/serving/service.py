@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
-import hashlib
 import logging
 import secrets
 import time
@@ -20,7 +19,7 @@ from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
-from taskanchor.policy import Policy, PolicyInput, PolicyMetadata
+from taskanchor.policy import Policy, PolicyInput, PolicyMetadata, step_noise_seed
 from taskanchor.serving.auth import Caller
 from taskanchor.serving.batching import BatchingConfig, MicroBatcher
 from taskanchor.serving.errors import (
@@ -51,13 +50,6 @@ _INFER_STAGES = ("encode", "adapter", "action_head")
 class RequestTiming:
     received_at: float  # time.perf_counter() when the transport got the request
     decode_ms: float = 0.0  # the transport's time to decode the body
-
-
-def step_noise_seed(seed: int, step: int) -> int:
-    """The action head's noise seed of one step: a stable hash of (session seed, step) in
-    [0, 2**63), so a reply depends on neither its batch nor the server that computed it."""
-    message = seed.to_bytes(8, "big") + step.to_bytes(8, "big")
-    return int.from_bytes(hashlib.blake2b(message, digest_size=8).digest(), "big") >> 1
 
 
 class PolicyService:

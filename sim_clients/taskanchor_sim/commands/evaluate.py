@@ -1,4 +1,8 @@
-"""`taskanchor-sim eval`: run the suite against a TaskAnchor server.
+"""`taskanchor-sim eval`: run the suite against a TaskAnchor server, or a checkpoint in-process.
+
+`--server URL` evaluates a running `taskanchor serve` over HTTP or gRPC; `--checkpoint DIR`
+(or `default`) loads the policy into this process (the `policy` extra: torch and the server
+package) and runs the same episodes through the same robot-loop runtime and policy interface.
 
 Writes OUT/results.json (per task SR, TSR, CSR, coordinate error, latency, every episode; the
 run's wall time as `run.wall_s`), OUT/videos/*.mp4 for the first `--video-episodes` episodes of
@@ -21,6 +25,7 @@ import sys
 import time
 from contextlib import closing
 from pathlib import Path
+from typing import Any
 from urllib.parse import urlsplit
 
 from taskanchor_client.errors import PolicyServerError, TransportError
@@ -28,10 +33,12 @@ from taskanchor_client.runtime import ExecutionProtocol
 from taskanchor_client.types import Metadata
 from taskanchor_sim.evaluation import (
     EpisodeFailed,
+    EpisodeOutcome,
     collect,
     expert_reference,
     plan_jobs,
     results_table,
+    run_jobs,
     write_outputs,
 )
 from taskanchor_sim.evaluation.remote import ServerTarget, run_remote
@@ -50,12 +57,15 @@ class IncompatibleServer(Exception):
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser("eval", help="evaluate a policy server on the suite")
-    parser.add_argument(
+    parser = subparsers.add_parser("eval", help="evaluate a policy on the suite")
+    policy = parser.add_mutually_exclusive_group(required=True)
+    policy.add_argument(
         "--server",
         type=_server_url,
-        required=True,
-        help="e.g. http://127.0.0.1:8000 or grpc://127.0.0.1:50051",
+        help="a running server, e.g. http://127.0.0.1:8000 or grpc://127.0.0.1:50051",
+    )
+    policy.add_argument(
+        "--checkpoint", help="a checkpoint folder or 'default', run in this process"
     )
     parser.add_argument(
         "--task",
@@ -93,6 +103,13 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--no-plots", action="store_true", help="skip the per-episode coordinate plots"
     )
+    parser.add_argument(
+        "--memory-path",
+        choices=("serving", "reference"),
+        default="serving",
+        help="with --checkpoint: the adapter's running sums (default) or its full recompute",
+    )
+    parser.add_argument("--threads", type=int, help="with --checkpoint: torch threads")
     parser.set_defaults(func=run)
 
 
@@ -115,6 +132,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
+    if args.checkpoint is not None:
+        return _evaluate_in_process(args)
     tasks = args.tasks
     jobs = plan_jobs(tasks, args.episodes, args.seed_start, args.video_episodes)
     target = ServerTarget(args.server, args.transport, args.api_key, args.encoding)
@@ -126,23 +145,62 @@ def _evaluate(args: argparse.Namespace) -> int:
     with closing(run_remote(jobs, target, protocol, args.workers)) as episodes:
         finished, wall_s = collect(episodes, len(jobs), progress=True)
     outcomes = {task: finished[task] for task in tasks}  # in the suite's order, not finish order
+    source = {"server": args.server, "transport": target.resolved_transport}
+    return _finish(args, outcomes, wall_s, protocol, metadata, source)
+
+
+def _evaluate_in_process(args: argparse.Namespace) -> int:
+    """The same episodes on a checkpoint loaded here; one process, so one worker."""
+    if args.workers != 1:
+        raise UsageError("--checkpoint runs the policy in this process: --workers must be 1")
+    try:
+        import torch
+
+        from taskanchor.policy import load_policy
+        from taskanchor_sim.evaluation.inprocess import execution_protocol, in_process_opener
+    except ImportError as error:
+        raise UsageError(
+            f"--checkpoint needs the policy extra ({error.name} is missing): "
+            "pip install 'taskanchor-sim[policy]'"
+        ) from error
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    try:
+        policy = load_policy(args.checkpoint, args.memory_path)
+    except (OSError, ValueError) as error:
+        raise UsageError(f"cannot load checkpoint {args.checkpoint!r}: {error}") from error
+    protocol = execution_protocol(policy)
+    jobs = plan_jobs(args.tasks, args.episodes, args.seed_start, args.video_episodes)
+    outcomes, wall_s = collect(
+        run_jobs(jobs, in_process_opener(policy), protocol), len(jobs), progress=True
+    )
+    source = {"checkpoint": str(args.checkpoint), "memory_path": args.memory_path}
+    return _finish(args, outcomes, wall_s, protocol, policy.metadata, source)
+
+
+def _finish(
+    args: argparse.Namespace,
+    outcomes: dict[str, list[EpisodeOutcome]],
+    wall_s: float,
+    protocol: ExecutionProtocol,
+    policy: Any,
+    source: dict[str, str],
+) -> int:
+    """The reference rows, then results.json and the rest of OUT. `policy`: its metadata (the
+    client's `Metadata` or the server's `PolicyMetadata`); `source`: where the policy ran."""
     start = time.perf_counter()
-    reference = {}
-    if not args.no_reference:
-        reference["expert"] = expert_reference(tasks, args.episodes, args.seed_start)
-        reference["no-memory"] = present_only_reference(tasks, args.episodes, args.seed_start)
+    reference = _reference_rows(args)
     run_info = {
-        "server": args.server,
-        "transport": target.resolved_transport,
+        **source,
         "workers": args.workers,
         "seed_start": args.seed_start,
         "episodes_per_task": args.episodes,
         "protocol": str(protocol),
         "policy": {
-            "model_name": metadata.model_name,
-            "model_version": metadata.model_version,
-            "variant": metadata.variant,
-            "trained": metadata.trained,
+            "model_name": policy.model_name,
+            "model_version": policy.model_version,
+            "variant": policy.variant,
+            "trained": policy.trained,
         },
         "wall_s": wall_s,
         "reference_wall_s": time.perf_counter() - start,
@@ -153,10 +211,19 @@ def _evaluate(args: argparse.Namespace) -> int:
     results = write_outputs(args.out, outcomes, reference, run_info, plots=not args.no_plots)
     print(results_table(results))
     print(
-        f"{len(jobs)} episodes in {wall_s:.1f} s (wall time) with {args.workers} worker(s); "
-        f"wrote {args.out}"
+        f"{sum(map(len, outcomes.values()))} episodes in {wall_s:.1f} s (wall time) with "
+        f"{args.workers} worker(s); wrote {args.out}/results.json"
     )
     return 0
+
+
+def _reference_rows(args: argparse.Namespace) -> dict[str, Any]:
+    if args.no_reference:
+        return {}
+    return {
+        "expert": expert_reference(args.tasks, args.episodes, args.seed_start),
+        "no-memory": present_only_reference(args.tasks, args.episodes, args.seed_start),
+    }
 
 
 def _server_metadata(target: ServerTarget, ready_timeout_s: float) -> Metadata:

@@ -16,7 +16,7 @@ from typing import Any
 
 from tqdm import tqdm
 
-from taskanchor_sim.dataset import DatasetWriter
+from taskanchor_data import DatasetWriter
 from taskanchor_sim.env import CONTROL_HZ, ROBOT_TYPE
 from taskanchor_sim.rollout import run_expert_episode
 from taskanchor_sim.tasks import TASKS

@@ -16,28 +16,9 @@ def test_an_exact_network_integrates_from_noise_to_the_chunk(target):
     else:
         head.network = lambda x, tau, c, m, cond: chunk - noise  # the rectified flow's velocity
     out = head.sample(
-        noise[:, None], context=torch.zeros(3, 1, 128), context_mask=torch.ones(3, 1, dtype=bool)
+        noise, context=torch.zeros(3, 1, 128), context_mask=torch.ones(3, 1, dtype=bool)
     )
     torch.testing.assert_close(out, chunk, atol=1e-5, rtol=1e-5)
-
-
-def test_an_ensemble_is_the_mean_of_its_draws_each_integrated_alone():
-    torch.manual_seed(3)
-    head = FlowMatchingHead(BackboneConfig(flow_steps=4)).eval()
-    context, mask = torch.randn(2, 3, 128), torch.ones(2, 3, dtype=bool)
-    mask[1, 2] = False  # a padded context token, repeated with its own sample's mask
-    noise = torch.randn(2, 5, 20, 5)  # (B, K, H, A)
-    with torch.no_grad():
-        together = head.sample(noise, context, mask)
-        alone = [head.sample(noise[:, k : k + 1], context, mask) for k in range(5)]
-    assert together.shape == (2, 20, 5)
-    torch.testing.assert_close(together, torch.stack(alone).mean(dim=0), atol=1e-5, rtol=1e-4)
-    assert (alone[0] - alone[1]).abs().max() > 1e-3  # the draws differ: the mean is not trivial
-
-
-def test_the_ensemble_size_is_validated():
-    with pytest.raises(ValueError, match="flow_ensemble"):
-        BackboneConfig(flow_ensemble=0)
 
 
 def test_the_loss_regresses_the_configured_target():
@@ -101,7 +82,7 @@ def test_the_condition_moves_every_query_of_the_chunk():
     torch.manual_seed(1)
     head = FlowMatchingHead(BackboneConfig(visual_skip=True, flow_steps=2)).eval()
     context, mask = torch.randn(1, 3, 128), torch.ones(1, 3, dtype=bool)
-    noise = torch.randn(1, 1, 20, 5)
+    noise = torch.randn(1, 20, 5)
     with torch.no_grad():
         plain = head.sample(noise, context, mask)
         conditioned = head.sample(noise, context, mask, torch.randn(1, 128))

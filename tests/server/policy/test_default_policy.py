@@ -3,7 +3,6 @@
 import json
 
 import numpy as np
-import pytest
 
 from taskanchor.policy import PolicyInput, load_policy
 from taskanchor.policy.checkpoint import CONFIG_FILE, DEFAULT_DIR, WEIGHTS_FILE
@@ -34,22 +33,44 @@ def test_the_default_policy_is_small_and_says_how_it_was_made():
     assert training["episodes"] >= 8 and training["wall_s"]["total"] > 0
 
 
-def test_the_flow_ensemble_can_be_chosen_at_load_time_and_is_reproducible():
-    one, four = load_policy("default"), load_policy("default", flow_ensemble=4)
-    assert (one.backbone.config.flow_ensemble, four.backbone.config.flow_ensemble) == (1, 4)
+# Three chained calls of the shipped policy on fixed random images, as the code of commit 9007cb2
+# answered them (Intel Xeon, one thread): the first and last action of each chunk, and p_t. The
+# tolerance admits another CPU's float rounding, not a change of behaviour.
+PINNED = [
+    (
+        [0.00031, -0.19745, 0.20118, -0.00129, 0.88156],
+        [-0.01134, -0.13583, 0.21227, -0.01289, 1.00998],
+        0.00172,
+    ),
+    (
+        [0.00301, -0.18474, 0.16364, -0.00134, 0.01673],
+        [-0.01558, -0.12949, 0.20128, -0.00622, 1.02501],
+        0.00162,
+    ),
+    (
+        [0.0009, -0.21279, 0.1835, -0.00188, 0.74491],
+        [0.00393, -0.0637, 0.18239, -0.00646, 1.00293],
+        0.23689,
+    ),
+]
 
-    def act(policy, seed):
-        cams = policy.metadata.cameras
-        inputs = PolicyInput(
-            images={c.name: np.full((c.height, c.width, 3), 90, np.uint8) for c in cams},
+
+def test_the_default_policy_answers_as_it_did_when_it_shipped():
+    policy = load_policy("default")
+    rng = np.random.default_rng(7)
+    memory = policy.new_memory()
+    for step, (first, last, coordinate) in enumerate(PINNED):
+        cameras = policy.metadata.cameras
+        images = {c.name: rng.integers(0, 256, (c.height, c.width, 3), np.uint8) for c in cameras}
+        request = PolicyInput(
+            images=images,
             state=np.array([0.0, -0.2, 0.18, 0.0, 0.04], np.float32),
-            instruction=TASKS["LiftThreeTimes"].instruction,
-            memory=policy.new_memory(),
-            noise_seed=seed,
+            instruction=policy.metadata.instructions[3],
+            memory=memory,
+            noise_seed=100 + step,
         )
-        return policy.act_batch([inputs])[0].actions
-
-    np.testing.assert_array_equal(act(four, 3), act(four, 3))
-    assert np.abs(act(four, 3) - act(one, 3)).max() > 1e-4  # three more draws change the mean
-    with pytest.raises(ValueError, match="flow_ensemble"):
-        load_policy("default", flow_ensemble=0)
+        (out,) = policy.act_batch([request])
+        memory = out.memory
+        np.testing.assert_allclose(out.actions[0], first, atol=1e-3)
+        np.testing.assert_allclose(out.actions[-1], last, atol=1e-3)
+        assert abs(out.coordinate - coordinate) < 1e-3

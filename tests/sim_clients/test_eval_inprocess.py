@@ -1,0 +1,32 @@
+"""`taskanchor-sim eval --checkpoint`: the suite on a checkpoint in this process, written as the
+remote evaluation writes it."""
+
+from __future__ import annotations
+
+import json
+
+from taskanchor_sim.cli import main
+
+
+def test_a_checkpoint_is_evaluated_in_process(tmp_path, capsys):
+    out = tmp_path / "eval"
+    argv = ["eval", "--checkpoint", "default", "--task", "ObserveAndPick", "--episodes", "1"]
+    argv += ["--out", str(out), "--video-episodes", "0", "--no-reference", "--no-plots"]
+    assert main(argv) == 0
+    results = json.loads((out / "results.json").read_text())
+    assert results["tasks"]["ObserveAndPick"]["episodes"] == 1
+    assert (results["run"]["checkpoint"], results["run"]["memory_path"]) == ("default", "serving")
+    assert "wrote" in capsys.readouterr().out
+
+
+def test_in_process_with_several_workers_is_refused(tmp_path, capsys):
+    argv = ["eval", "--checkpoint", "default", "--workers", "2", "--out", str(tmp_path / "x")]
+    assert main(argv) == 2
+    assert "--workers must be 1" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
+
+
+def test_a_missing_checkpoint_is_a_usage_error(tmp_path, capsys):
+    argv = ["eval", "--checkpoint", str(tmp_path / "none"), "--out", str(tmp_path / "x")]
+    assert main(argv) == 2
+    assert "cannot load checkpoint" in capsys.readouterr().err

@@ -1,0 +1,116 @@
+"""`taskanchor-train`: demonstrations (LeRobot v3 with milestones) -> a policy checkpoint.
+
+    taskanchor-train --recipe default --data data/demos --stage2-steps 0 --out runs/base
+    taskanchor-train --recipe default --data data/demos --pretrained runs/base/stage1 --out runs/ta
+    taskanchor-train --recipe default --dry-run        # the recipe's values, nothing trained
+
+Exit status: 0 done; 2 bad arguments (one line on stderr says which and why).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from taskanchor.policy import Variant
+from taskanchor_train.recipes import RECIPE_VERSION, RECIPES, Recipe, recipe
+
+PROG = "taskanchor-train"
+
+# TrainConfig fields the command line can override: (field, type, what it is)
+OVERRIDES = (
+    ("stage1_steps", int, "the number of stage-1 updates"),
+    ("stage2_steps", int, "the number of stage-2 updates (0: stage 1 alone, in OUT/stage1)"),
+    ("seed", int, "the training seed"),
+    ("lr", float, "the peak learning rate"),
+    ("flow_samples", int, "the (noise, tau) draws per chunk in the flow loss"),
+    ("twin_weight", float, "the weight of the stage-2 twin frames' loss"),
+    ("state_dropout", float, "the share of stage-1 samples with no proprioception, until..."),
+    ("pose_steps", int, "...the last stage-1 updates, which always see the pose"),
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog=PROG,
+        description="Stage 1 (reactive VLA) then stage 2 (the variant) on frozen visual features, "
+        "by a named recipe. Recipes: "
+        + "; ".join(f"{r.name}: {r.description}" for r in RECIPES.values()),
+    )
+    parser.add_argument("--recipe", choices=list(RECIPES), default="default")
+    parser.add_argument(
+        "--data",
+        type=Path,
+        action="append",
+        default=[],
+        help="a LeRobot v3 dataset folder; repeatable, the datasets are trained on as one",
+    )
+    parser.add_argument("--out", type=Path, help="checkpoint folder to write")
+    parser.add_argument(
+        "--pretrained",
+        type=Path,
+        help="a stage-1 checkpoint (OUT/stage1 of an earlier run) to start stage 2 from",
+    )
+    parser.add_argument(
+        "--variant", choices=[v.value for v in Variant], help="override the recipe's variant"
+    )
+    for field, kind, help_text in OVERRIDES:
+        flag = "--" + field.replace("_", "-")
+        parser.add_argument(flag, type=kind, dest=field, help=f"override {help_text}")
+    parser.add_argument(
+        "--dry-run", action="store_true", help="print the recipe's values as JSON and exit"
+    )
+    parser.add_argument("--threads", type=int, help="torch threads (default: torch's choice)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    overrides = {f: getattr(args, f) for f, _, _ in OVERRIDES if getattr(args, f) is not None}
+    try:
+        chosen = recipe(args.recipe).replace(
+            Variant(args.variant) if args.variant else None, **overrides
+        )
+    except ValueError as error:
+        parser.error(str(error))
+    if args.dry_run:
+        print(json.dumps({**chosen.to_dict(), "overrides": overrides}, indent=2))
+        return 0
+    # The checkpoint records the full values itself (its config, variant and backbone).
+    record = {"recipe": chosen.name, "recipe_version": RECIPE_VERSION, "overrides": overrides}
+    if not args.data or args.out is None:
+        parser.error("--data and --out are required unless --dry-run")
+    if args.pretrained and chosen.config.stage2_steps == 0:
+        parser.error("--pretrained skips stage 1 and --stage2-steps is 0: nothing to train")
+    return _train(args, chosen, record)
+
+
+def _train(args: argparse.Namespace, chosen: Recipe, record: dict) -> int:
+    import torch
+
+    from taskanchor_train.pipeline import train
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    result = train(
+        args.data,
+        chosen.variant,
+        args.out,
+        config=chosen.config,
+        pretrained=args.pretrained,
+        progress=not args.no_progress,
+        backbone=None if args.pretrained else chosen.backbone,
+        record=record,
+    )
+    summary = {"out": str(result.out), "wall_s": result.wall_s, "final": result.log[-1]}
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,111 @@
+"""Named training recipes: the variant, the new model's architecture and the hyper-parameters.
+
+`default` trained the shipped default policy; `reactive`, `coord-only` and `visual-only` are
+the suite's baseline and ablations, each a stage 2 from the default's stage 1 with the same
+budget; `quick` is a smoke run of the whole pipeline. `make default-policy` and `make suite`
+call them by name, and a checkpoint's training record keeps the recipe's name and values.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+from taskanchor.backbone import BackboneConfig
+from taskanchor.policy import Variant
+from taskanchor_train.config import QUICK, TrainConfig
+
+RECIPE_VERSION = 1  # bumped when a recipe's values change
+
+
+@dataclass(frozen=True)
+class Recipe:
+    name: str
+    description: str
+    variant: Variant
+    config: TrainConfig
+    visual_skip: bool  # the action head also reads each view's global token (BackboneConfig)
+
+    def __post_init__(self) -> None:
+        if self.config.twin_weight > 0 and not self.variant.uses_coordinate:
+            raise ValueError(f"recipe {self.name}: the twins' loss needs a coordinate")
+
+    @property
+    def backbone(self) -> BackboneConfig:
+        """The architecture of a model this recipe builds from scratch (stage 1)."""
+        return BackboneConfig(visual_skip=self.visual_skip)
+
+    def replace(self, variant: Variant | None = None, **config: Any) -> Recipe:
+        """The recipe with some values overridden (the command line's flags)."""
+        if "stage2_steps" in config:  # the warm-up is part of stage 2 and must fit in it
+            config.setdefault(
+                "adapter_warmup_steps",
+                min(self.config.adapter_warmup_steps, config["stage2_steps"]),
+            )
+        return dataclasses.replace(
+            self,
+            variant=variant or self.variant,
+            config=dataclasses.replace(self.config, **config),
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "name": self.name,
+            "version": RECIPE_VERSION,
+            "variant": self.variant.value,
+            "visual_skip": self.visual_skip,
+            "config": self.config.to_dict(),
+        }
+
+
+_SUITE = "a stage 2 from the default recipe's stage 1 (--pretrained), at the default's budget"
+
+RECIPES: dict[str, Recipe] = {
+    recipe.name: recipe
+    for recipe in (
+        Recipe(
+            "default",
+            "the shipped default policy: stage 1 with the visual skip, then TaskAnchor's stage 2"
+            " with the twins' loss",
+            Variant.TASKANCHOR,
+            TrainConfig(),
+            visual_skip=True,
+        ),
+        Recipe(
+            "reactive",
+            f"the reactive baseline: {_SUITE}",
+            Variant.REACTIVE,
+            TrainConfig(twin_weight=0.0),
+            visual_skip=True,
+        ),
+        Recipe(
+            "coord-only",
+            f"the coordinate-only ablation: {_SUITE}",
+            Variant.COORD_ONLY,
+            TrainConfig(),
+            visual_skip=True,
+        ),
+        Recipe(
+            "visual-only",
+            f"the visual-residual-only ablation: {_SUITE}",
+            Variant.VISUAL_ONLY,
+            TrainConfig(twin_weight=0.0),
+            visual_skip=True,
+        ),
+        Recipe(
+            "quick",
+            "a smoke run of both stages in a few dozen updates (tests, CI)",
+            Variant.TASKANCHOR,
+            QUICK,
+            visual_skip=False,
+        ),
+    )
+}
+
+
+def recipe(name: str) -> Recipe:
+    try:
+        return RECIPES[name]
+    except KeyError:
+        raise ValueError(f"no recipe {name!r}; known recipes: {', '.join(RECIPES)}") from None
