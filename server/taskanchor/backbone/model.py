@@ -15,7 +15,10 @@ from taskanchor.backbone.action_head import FlowMatchingHead
 from taskanchor.backbone.config import BackboneConfig
 from taskanchor.backbone.encoder import VisualEncoder
 from taskanchor.backbone.fusion import FusionTransformer
+from taskanchor.backbone.interface import BackboneSpec
 from taskanchor.backbone.tokenizer import Tokenizer
+
+RELATIVE_ACTION_DIMS = 4  # x, y, z, yaw relative to the gripper's pose; grip absolute
 
 
 class SmallVLA(nn.Module):
@@ -28,6 +31,17 @@ class SmallVLA(nn.Module):
         self.tokenizer = Tokenizer(config.vocabulary)
         self.fusion = FusionTransformer(config, self.tokenizer.vocab_size)
         self.action_head = FlowMatchingHead(config)
+        self.spec = BackboneSpec(
+            config.cameras,
+            config.image_size,
+            config.state_dim,
+            config.action_dim,
+            config.horizon,
+            RELATIVE_ACTION_DIMS,
+        )
+
+    def check_prompt(self, prompt: str) -> None:
+        self.tokenizer.encode([prompt], self.config.max_text_len)
 
     def encode_images(self, images: torch.Tensor) -> torch.Tensor:
         """images: (B, V, H, W, 3) uint8  ->  X: (B, T, d_b)"""

@@ -49,6 +49,13 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     _option(
         parser, "--checkpoint", "default", "'default' (the shipped policy) or a checkpoint folder"
     )
+    _option(
+        parser,
+        "--policy",
+        None,
+        "instead of a checkpoint, your own VLA: 'module:factory' returning a backbone "
+        "(docs/bring-your-own-vla.md)",
+    )
     _option(parser, "--host", "0.0.0.0", "address to listen on")
     _option(parser, "--http-port", 8000, "HTTP and WebSocket (/openpi) port", type=int)
     _option(parser, "--grpc-port", 50051, "gRPC port", type=int)
@@ -101,6 +108,7 @@ def config_from_args(args: argparse.Namespace) -> ServerConfig:
             memory_path=args.memory_path,
             device=args.device,
             threads=args.threads,
+            policy=args.policy,
         ),
         batching=BatchingConfig(max_batch_size=args.max_batch_size, max_wait_ms=args.max_wait_ms),
         sessions=SessionLimits(

@@ -19,13 +19,12 @@ import torch
 from torch import nn
 
 from taskanchor.adapter import Memory, MemoryBank, RunningSums, TaskAnchorAdapter, build_prompt
-from taskanchor.backbone import SmallVLA
+from taskanchor.backbone.interface import Backbone
 from taskanchor.policy.interface import PolicyInput, PolicyMetadata, PolicyOutput
 from taskanchor.policy.normalization import Normalizer
 from taskanchor.policy.variants import Variant
 
 MEMORY_PATHS = ("serving", "reference")
-RELATIVE_ACTION_DIMS = 4  # x, y, z, yaw relative to the gripper's pose; grip absolute
 
 
 @dataclass(frozen=True)
@@ -38,7 +37,7 @@ class AdapterStep:
 class VLAPolicy(nn.Module):
     def __init__(
         self,
-        backbone: SmallVLA,
+        backbone: Backbone,
         adapter: TaskAnchorAdapter | None,
         variant: Variant,
         metadata: PolicyMetadata,
@@ -53,9 +52,9 @@ class VLAPolicy(nn.Module):
             raise ValueError(f"memory_path must be one of {MEMORY_PATHS}")
         self.backbone = backbone
         self.adapter = adapter
-        config = backbone.config
+        spec = backbone.spec
         self.normalizer = Normalizer(
-            config.state_dim, config.action_dim, config.horizon, RELATIVE_ACTION_DIMS
+            spec.state_dim, spec.action_dim, spec.horizon, spec.relative_action_dims
         )
         self.variant = variant
         self.metadata = metadata
@@ -116,9 +115,7 @@ class VLAPolicy(nn.Module):
 
     def check_instruction(self, instruction: str) -> None:
         """Raise ValueError if the instruction cannot be read by the model (e.g. too long)."""
-        self.backbone.tokenizer.encode(
-            [build_prompt(instruction, 0.5)], self.backbone.config.max_text_len
-        )
+        self.backbone.check_prompt(build_prompt(instruction, 0.5))
 
     def warmup(self) -> None:
         cams = self.metadata.cameras
@@ -147,7 +144,7 @@ class VLAPolicy(nn.Module):
         return [build_prompt(text, p) for text, p in zip(instructions, coordinates, strict=True)]
 
     def _images(self, inputs: Sequence[PolicyInput]) -> torch.Tensor:
-        cameras = self.backbone.config.cameras
+        cameras = self.backbone.spec.cameras
         stacked = np.stack([np.stack([i.images[c] for c in cameras]) for i in inputs])
         return torch.from_numpy(stacked).to(self.device)
 
@@ -157,8 +154,8 @@ class VLAPolicy(nn.Module):
     def _noise(self, seeds: Sequence[int]) -> torch.Tensor:
         """(B, H, A): each session's draw from its own seed, so a reply does not depend on its
         batch."""
-        config = self.backbone.config
-        shape = (config.horizon, config.action_dim)
+        spec = self.backbone.spec
+        shape = (spec.horizon, spec.action_dim)
         noise = [torch.randn(shape, generator=torch.Generator().manual_seed(s)) for s in seeds]
         return torch.stack(noise).to(self.device)
 

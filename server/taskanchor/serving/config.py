@@ -14,16 +14,20 @@ class ModelConfig:
     """checkpoint: "default" (the shipped policy) or a checkpoint folder; memory_path: the
     adapter's constant-size running sums ("serving") or the paper's full memory bank
     ("reference"); device: a torch device, or "auto" (cuda when there is one); threads: torch
-    CPU threads (None: torch's default)."""
+    CPU threads (None: torch's default); policy: "module:factory", a lab's own backbone with an
+    adapter attached (taskanchor.policy.plugin), instead of a checkpoint."""
 
     checkpoint: str = "default"
     memory_path: str = "serving"
     device: str = "auto"
     threads: int | None = None
+    policy: str | None = None
 
     def __post_init__(self) -> None:
         if not self.checkpoint:
             raise ValueError("checkpoint must be 'default' or a checkpoint folder")
+        if self.policy is not None and self.checkpoint != "default":
+            raise ValueError("give a checkpoint or a policy factory, not both")
         if self.memory_path not in MEMORY_PATHS:
             raise ValueError(f"memory_path must be one of {MEMORY_PATHS}, got {self.memory_path!r}")
         if self.threads is not None and self.threads < 1:

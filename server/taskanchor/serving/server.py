@@ -19,6 +19,7 @@ import torch
 import uvicorn
 
 from taskanchor.policy import Policy, load_policy
+from taskanchor.policy.plugin import plugin_policy
 from taskanchor.serving.auth import ApiKeys
 from taskanchor.serving.config import ModelConfig, ServerConfig
 from taskanchor.serving.metrics import ServerMetrics
@@ -41,6 +42,8 @@ def checkpoint_loader(model: ModelConfig) -> PolicyLoader:
         device = model.device
         if device == "auto":
             device = "cuda" if torch.cuda.is_available() else "cpu"
+        if model.policy is not None:
+            return plugin_policy(model.policy, memory_path=model.memory_path, device=device)
         return load_policy(model.checkpoint, memory_path=model.memory_path, device=device)
 
     return load
@@ -160,7 +163,7 @@ def serve(config: ServerConfig, api_keys: ApiKeys) -> int:
 
     try:
         asyncio.run(main())
-    except OSError as error:  # a port in use, a checkpoint that cannot be read
+    except (OSError, ValueError) as error:  # a port in use, a policy that cannot be loaded
         log.error("cannot serve: %s", error)
         return 1
     except Exception:
