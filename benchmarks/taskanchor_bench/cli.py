@@ -10,10 +10,17 @@ import shlex
 import sys
 from collections.abc import Sequence
 
-from taskanchor_bench import first_reach, intervention, open_loop, suite, train_profile
+from taskanchor_bench import (
+    first_reach,
+    intervention,
+    open_loop,
+    precision,
+    suite,
+    train_profile,
+)
 from taskanchor_bench.latency import command as latency
 
-COMMANDS = (latency, suite, intervention, open_loop, first_reach, train_profile)
+COMMANDS = (latency, suite, intervention, open_loop, first_reach, train_profile, precision)
 # name -> (module with `main(argv)`, help); their modules parse their own arguments.
 DELEGATED = {
     "render-cost": ("taskanchor_bench.render_cost", "rendering cost of the simulation suite"),

@@ -105,7 +105,7 @@ class TaskAnchorAdapter(nn.Module):
     def empty_memory(self, serving: bool = True) -> Memory:
         if not serving:
             return MemoryBank()
-        p = self.P_in.weight
+        p = self.q_p  # a parameter that quantisation (precision.py) leaves in float
         return RunningSums.empty(self.config, dtype=p.dtype, device=p.device)
 
     # ---- forward ----------------------------------------------------------------------------

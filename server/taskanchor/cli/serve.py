@@ -89,6 +89,14 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         "adapter memory: constant-size running sums, or the paper's full memory bank",
         choices=("serving", "reference"),
     )
+    _option(
+        parser,
+        "--precision",
+        "fp32",
+        "inference precision: bf16 where the device has bfloat16 units, int8 on the CPU "
+        "(benchmarks/results/precision.md)",
+        choices=("fp32", "bf16", "int8"),
+    )
     _option(parser, "--device", "auto", "torch device: auto (cuda if available), cpu, cuda:0, ...")
     _option(parser, "--threads", None, "torch CPU threads (unset: torch's choice)", type=int)
     _option(parser, "--shutdown-grace-s", 10.0, "time in-flight calls get on SIGTERM", type=float)
@@ -109,6 +117,7 @@ def config_from_args(args: argparse.Namespace) -> ServerConfig:
             device=args.device,
             threads=args.threads,
             policy=args.policy,
+            precision=args.precision,
         ),
         batching=BatchingConfig(max_batch_size=args.max_batch_size, max_wait_ms=args.max_wait_ms),
         sessions=SessionLimits(

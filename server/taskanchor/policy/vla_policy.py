@@ -59,6 +59,7 @@ class VLAPolicy(nn.Module):
         self.variant = variant
         self.metadata = metadata
         self.memory_path = memory_path
+        self.autocast_dtype: torch.dtype | None = None  # bf16 inference (precision.py)
 
     @property
     def device(self) -> torch.device:
@@ -84,6 +85,13 @@ class VLAPolicy(nn.Module):
     ) -> list[PolicyOutput]:
         """`prompt_coordinates` replaces the predicted coordinate in the prompt (the paper's
         intervention study: same observation and instruction, only the coordinate changed)."""
+        dtype = self.autocast_dtype
+        with torch.autocast(self.device.type, dtype=dtype, enabled=dtype is not None):
+            return self._act_batch(inputs, prompt_coordinates)
+
+    def _act_batch(
+        self, inputs: Sequence[PolicyInput], prompt_coordinates: Sequence[float] | None
+    ) -> list[PolicyOutput]:
         clock = _Clock(self.device)
         images = self._images(inputs)  # (B, V, H, W, 3)
         raw_state = self._tensor([i.state for i in inputs])

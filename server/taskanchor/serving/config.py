@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from taskanchor.policy.precision import PRECISIONS
 from taskanchor.policy.vla_policy import MEMORY_PATHS
 from taskanchor.serving.batching import BatchingConfig
 from taskanchor.serving.sessions import SessionLimits
@@ -15,17 +16,21 @@ class ModelConfig:
     adapter's constant-size running sums ("serving") or the paper's full memory bank
     ("reference"); device: a torch device, or "auto" (cuda when there is one); threads: torch
     CPU threads (None: torch's default); policy: "module:factory", a lab's own backbone with an
-    adapter attached (taskanchor.policy.plugin), instead of a checkpoint."""
+    adapter attached (taskanchor.policy.plugin), instead of a checkpoint; precision: fp32, bf16
+    or int8 inference (taskanchor.policy.precision)."""
 
     checkpoint: str = "default"
     memory_path: str = "serving"
     device: str = "auto"
     threads: int | None = None
     policy: str | None = None
+    precision: str = "fp32"
 
     def __post_init__(self) -> None:
         if not self.checkpoint:
             raise ValueError("checkpoint must be 'default' or a checkpoint folder")
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {PRECISIONS}, got {self.precision!r}")
         if self.policy is not None and self.checkpoint != "default":
             raise ValueError("give a checkpoint or a policy factory, not both")
         if self.memory_path not in MEMORY_PATHS:

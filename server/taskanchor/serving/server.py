@@ -20,6 +20,7 @@ import uvicorn
 
 from taskanchor.policy import Policy, load_policy
 from taskanchor.policy.plugin import plugin_policy
+from taskanchor.policy.precision import with_precision
 from taskanchor.serving.auth import ApiKeys
 from taskanchor.serving.config import ModelConfig, ServerConfig
 from taskanchor.serving.metrics import ServerMetrics
@@ -43,8 +44,10 @@ def checkpoint_loader(model: ModelConfig) -> PolicyLoader:
         if device == "auto":
             device = "cuda" if torch.cuda.is_available() else "cpu"
         if model.policy is not None:
-            return plugin_policy(model.policy, memory_path=model.memory_path, device=device)
-        return load_policy(model.checkpoint, memory_path=model.memory_path, device=device)
+            policy = plugin_policy(model.policy, memory_path=model.memory_path, device=device)
+        else:
+            policy = load_policy(model.checkpoint, memory_path=model.memory_path, device=device)
+        return with_precision(policy, model.precision)
 
     return load
 

@@ -110,6 +110,12 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         help="with --checkpoint: the adapter's running sums (default) or its full recompute",
     )
     parser.add_argument("--threads", type=int, help="with --checkpoint: torch threads")
+    parser.add_argument(
+        "--precision",
+        choices=("fp32", "bf16", "int8"),
+        default="fp32",
+        help="with --checkpoint: inference precision (default fp32)",
+    )
     parser.set_defaults(func=run)
 
 
@@ -157,6 +163,7 @@ def _evaluate_in_process(args: argparse.Namespace) -> int:
         import torch
 
         from taskanchor.policy import load_policy
+        from taskanchor.policy.precision import with_precision
         from taskanchor_sim.evaluation.inprocess import execution_protocol, in_process_opener
     except ImportError as error:
         raise UsageError(
@@ -166,7 +173,7 @@ def _evaluate_in_process(args: argparse.Namespace) -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
     try:
-        policy = load_policy(args.checkpoint, args.memory_path)
+        policy = with_precision(load_policy(args.checkpoint, args.memory_path), args.precision)
     except (OSError, ValueError) as error:
         raise UsageError(f"cannot load checkpoint {args.checkpoint!r}: {error}") from error
     protocol = execution_protocol(policy)
@@ -174,7 +181,11 @@ def _evaluate_in_process(args: argparse.Namespace) -> int:
     outcomes, wall_s = collect(
         run_jobs(jobs, in_process_opener(policy), protocol), len(jobs), progress=True
     )
-    source = {"checkpoint": str(args.checkpoint), "memory_path": args.memory_path}
+    source = {
+        "checkpoint": str(args.checkpoint),
+        "memory_path": args.memory_path,
+        "precision": args.precision,
+    }
     return _finish(args, outcomes, wall_s, protocol, policy.metadata, source)
 
 
