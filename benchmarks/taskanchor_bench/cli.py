@@ -11,6 +11,7 @@ import sys
 from collections.abc import Sequence
 
 from taskanchor_bench import (
+    capacity,
     first_reach,
     intervention,
     open_loop,
@@ -20,7 +21,16 @@ from taskanchor_bench import (
 )
 from taskanchor_bench.latency import command as latency
 
-COMMANDS = (latency, suite, intervention, open_loop, first_reach, train_profile, precision)
+COMMANDS = (
+    latency,
+    capacity,
+    suite,
+    intervention,
+    open_loop,
+    first_reach,
+    train_profile,
+    precision,
+)
 # name -> (module with `main(argv)`, help); their modules parse their own arguments.
 DELEGATED = {
     "render-cost": ("taskanchor_bench.render_cost", "rendering cost of the simulation suite"),

@@ -9,6 +9,7 @@ JSON); when a child fails to get ready its log tail is in the error.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import socket
 import subprocess
 import sys
@@ -36,6 +37,7 @@ def free_port() -> int:
 class Endpoints:
     http_port: int
     grpc_port: int
+    pid: int | None = None  # the server's process, once started
 
     @property
     def http_url(self) -> str:
@@ -104,7 +106,7 @@ def _child(args: list[str], endpoints: Endpoints) -> Iterator[Endpoints]:
             process = subprocess.Popen(args, stdout=out, stderr=subprocess.STDOUT)
         try:
             _wait_ready(process, endpoints.http_url, log)
-            yield endpoints
+            yield dataclasses.replace(endpoints, pid=process.pid)
         finally:
             process.terminate()
             try:
