@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 import math
+import reprlib
 from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
 
@@ -35,6 +36,22 @@ _KIND_NAMES = {"V": "void/structured", "O": "object", "c": "complex"}
 
 _NDARRAY = "__ndarray__"
 _NPGENERIC = "__npgeneric__"
+
+
+def _previewer() -> reprlib.Repr:
+    shown = reprlib.Repr()  # Python 3.11's Repr takes no arguments
+    shown.maxlevel, shown.maxstring, shown.maxother = 3, 60, 60
+    shown.maxlist = shown.maxtuple = shown.maxdict = 6
+    return shown
+
+
+_PREVIEW = _previewer()
+
+
+def preview(value: object) -> str:
+    """A short repr for error messages, bounded in length and depth: a huge or deeply nested
+    value from the wire makes neither a huge message nor a deep recursion."""
+    return _PREVIEW.repr(value)
 
 
 def check_dtype(dtype: np.dtype) -> np.dtype:
@@ -52,22 +69,24 @@ def check_dtype(dtype: np.dtype) -> np.dtype:
 def parse_dtype(dtype: object) -> np.dtype:
     """Parse a numpy dtype string from the wire ("<f4", "|u1", ...) and check it is allowed."""
     if not isinstance(dtype, str):
-        raise ValueError(f"dtype must be a numpy dtype string such as '<f4', got {dtype!r}")
+        raise ValueError(f"dtype must be a numpy dtype string such as '<f4', got {preview(dtype)}")
     try:
         parsed = np.dtype(dtype)
     except TypeError as error:
-        raise ValueError(f"dtype {dtype!r} is not a numpy dtype string: {error}") from None
+        raise ValueError(f"dtype {preview(dtype)} is not a numpy dtype string: {error}") from None
     return check_dtype(parsed)
 
 
 def parse_shape(shape: object) -> tuple[int, ...]:
     """Check a shape from the wire: a list (or tuple) of non-negative ints."""
     if not isinstance(shape, list | tuple):
-        raise ValueError(f"shape must be a list of non-negative ints, got {shape!r}")
+        raise ValueError(f"shape must be a list of non-negative ints, got {preview(shape)}")
     for dim in shape:
         # bool is an int subclass; a shape of [True] is a bug on the sender's side.
         if isinstance(dim, bool) or not isinstance(dim, int) or dim < 0:
-            raise ValueError(f"shape must be a list of non-negative ints, got {list(shape)!r}")
+            raise ValueError(
+                f"shape must be a list of non-negative ints, got {preview(list(shape))}"
+            )
     return tuple(shape)
 
 
@@ -85,13 +104,14 @@ def array_from_bytes(dtype: object, shape: object, data: object) -> np.ndarray:
     expected = math.prod(parsed_shape) * parsed_dtype.itemsize
     if expected != len(data):
         raise ValueError(
-            f"array of shape {list(parsed_shape)} and dtype {parsed_dtype.str!r} needs "
+            f"array of shape {preview(list(parsed_shape))} and dtype {parsed_dtype.str!r} needs "
             f"{expected} bytes, got {len(data)}"
         )
     try:
         return np.frombuffer(data, dtype=parsed_dtype).reshape(parsed_shape)
     except ValueError as error:  # e.g. more dimensions than numpy supports
-        raise ValueError(f"cannot build an array of shape {list(parsed_shape)}: {error}") from None
+        shown = preview(list(parsed_shape))
+        raise ValueError(f"cannot build an array of shape {shown}: {error}") from None
 
 
 # --- msgpack -----------------------------------------------------------------------------------
@@ -133,11 +153,13 @@ def _unpack_numpy(obj: dict[Any, Any]) -> object:
         dtype = parse_dtype(_field(obj, "dtype"))
         value = _field(obj, "data")
         if isinstance(value, dict | list):
-            raise ValueError(f"numpy scalar of dtype {dtype.str!r} carries a container: {value!r}")
+            raise ValueError(
+                f"numpy scalar of dtype {dtype.str!r} carries a container: {preview(value)}"
+            )
         try:
             return dtype.type(value)
         except (TypeError, ValueError, OverflowError) as error:
-            raise ValueError(f"{value!r} is not a {dtype.str!r} scalar: {error}") from None
+            raise ValueError(f"{preview(value)} is not a {dtype.str!r} scalar: {error}") from None
     return obj
 
 
@@ -157,9 +179,15 @@ def unpackb(data: bytes) -> Any:
     """
     try:
         return msgpack.unpackb(data, object_hook=_unpack_numpy, raw=False)
-    except (ValueError, TypeError, msgpack.UnpackException) as error:
+    except msgpack.StackError:
+        raise ValueError(
+            "malformed msgpack message: nested deeper than the decoder's limit"
+        ) from None
+    except (ValueError, TypeError, RecursionError, msgpack.UnpackException) as error:
         # msgpack's own FormatError has an empty message; name its class instead.
-        raise ValueError(f"malformed msgpack message: {error or type(error).__name__}") from None
+        raise ValueError(
+            f"malformed msgpack message: {str(error) or type(error).__name__}"
+        ) from None
 
 
 # --- JSON --------------------------------------------------------------------------------------
@@ -196,8 +224,11 @@ def json_dumps(obj: object) -> bytes:
 
 
 def json_loads(data: bytes | str) -> Any:
-    """Parse JSON text; malformed input is a ValueError (json.JSONDecodeError)."""
-    return json.loads(data)
+    """Parse JSON text; malformed input, too deep a nesting included, is a ValueError."""
+    try:
+        return json.loads(data)
+    except RecursionError:  # the parser recurses once per nesting level
+        raise ValueError("JSON nested deeper than the decoder's limit") from None
 
 
 def array_from_json(value: object, dtype: np.dtype | type, ndim: int | None = None) -> np.ndarray:
@@ -218,6 +249,8 @@ def array_from_json(value: object, dtype: np.dtype | type, ndim: int | None = No
         raise ValueError(f"expected {ndim} nested list levels, got shape {list(source.shape)}")
     if source.size == 0:
         return np.zeros(source.shape, dtype=target)
+    if source.dtype.kind == "O":
+        source = _beyond_int64(source, target)
     allowed = {"b": "b", "u": "iu", "i": "iu", "f": "iuf"}.get(target.kind)
     if allowed is None:
         raise ValueError(f"arrays of dtype {target.str!r} have no JSON form here")
@@ -233,6 +266,27 @@ def array_from_json(value: object, dtype: np.dtype | type, ndim: int | None = No
                 f"{target.name} values must lie in {info.min}..{info.max}, got {low}..{high}"
             )
     return source.astype(target)
+
+
+def _beyond_int64(source: np.ndarray, target: np.dtype) -> np.ndarray:
+    """numpy keeps JSON integers beyond int64 as Python objects: for a float dtype they become
+    floats (infinite beyond float64), to be range-checked; for an integer dtype they are out of
+    range. Other objects stay, to be refused as non-numeric."""
+    values = source.ravel().tolist()
+    if not all(type(value) in (int, float) for value in values):
+        return source
+    if target.kind in "iu":
+        info = np.iinfo(target)
+        raise ValueError(f"{target.name} values must lie in {info.min}..{info.max}")
+    floats = [_as_float(value) for value in values]
+    return np.array(floats, dtype=np.float64).reshape(source.shape)
+
+
+def _as_float(value: float) -> float:
+    try:
+        return float(value)
+    except OverflowError:  # an integer beyond float64
+        return math.inf if value > 0 else -math.inf
 
 
 def _json_kind_name(dtype: np.dtype) -> str:
@@ -269,6 +323,7 @@ __all__ = [
     "packb",
     "parse_dtype",
     "parse_shape",
+    "preview",
     "to_jsonable",
     "unpackb",
 ]

@@ -214,7 +214,8 @@ def test_json_refuses_nan():
         ([1.5], np.uint8, None, "expected uint8 values, got float values"),
         ([True], np.float32, None, "expected float32 values, got boolean values"),
         (["a"], np.float32, None, "non-numeric"),
-        ([2**70], np.int64, None, "non-numeric"),
+        ([2**70], np.int64, None, "must lie in"),
+        ([2**70, "a"], np.float32, None, "non-numeric"),
         ([1, 2], np.float32, 2, "expected 2 nested list levels, got shape"),
         ("1,2", np.float32, None, "expected a nested list"),
         ([[1 + 0j]], np.complex64, None, "complex"),
@@ -229,6 +230,19 @@ def test_array_from_json_accepts_ints_as_floats_and_empty_lists():
     assert codec.array_from_json([1, 2], np.float32).dtype == np.float32
     empty = codec.array_from_json([], np.float32, ndim=1)
     assert empty.shape == (0,) and empty.dtype == np.float32
+    # JSON integers have no size limit: beyond int64 they are still numbers.
+    big = codec.array_from_json([10**30, 1.5], np.float32)
+    np.testing.assert_array_equal(big, np.array([1e30, 1.5], np.float32))
+
+
+def test_json_decoding_errors_name_the_problem():
+    with pytest.raises(ValueError, match="nested deeper"):
+        codec.json_loads("[" * 5000 + "]" * 5000)
+    with pytest.raises(ValueError, match="nested deeper"):
+        codec.unpackb(b"\x91" * 100_000 + b"\x00")
+    with pytest.raises(ValueError, match="shape must be a list") as refused:
+        codec.array_from_bytes("|u1", "s" * 100_000, b"")
+    assert len(str(refused.value)) < 200  # a preview of the value, not all of it
 
 
 # --- gRPC Tensor ---------------------------------------------------------------------------------
