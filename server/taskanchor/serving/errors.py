@@ -34,19 +34,17 @@ class Unauthenticated(ServiceError):
     code, http_status, grpc_status = "unauthenticated", 401, "UNAUTHENTICATED"
 
 
-class Forbidden(ServiceError):
-    code, http_status, grpc_status = "forbidden", 403, "PERMISSION_DENIED"
-
-
 class SessionNotFound(ServiceError):
+    """One answer for unknown, expired, evicted, closed and another key's sessions alike, so
+    the reply tells nobody whether a session id exists; the message names no session."""
+
     code, http_status, grpc_status = "session_not_found", 404, "NOT_FOUND"
 
-    def __init__(self, session_id: str, why: str = "is unknown or expired") -> None:
+    def __init__(self) -> None:
         super().__init__(
-            f"session {session_id!r} {why}; its memory is gone: create a new session "
-            "(POST /v1/sessions) and start again from step 0"
+            "no such session: it is unknown, expired, evicted or closed, and its memory is gone; "
+            "create a new session (POST /v1/sessions) and start again from step 0"
         )
-        self.session_id = session_id
 
 
 class StepConflict(ServiceError):
@@ -62,6 +60,20 @@ class StepConflict(ServiceError):
 
 class TooLarge(ServiceError):
     code, http_status, grpc_status = "too_large", 413, "RESOURCE_EXHAUSTED"
+
+
+class TooManySessions(ServiceError):
+    """The session limit (the caller's quota or the server's) is reached and every session in
+    it is active: nothing may be evicted for a new one."""
+
+    code, http_status, grpc_status = "too_many_sessions", 429, "RESOURCE_EXHAUSTED"
+
+
+class MemoryBudgetExceeded(ServiceError):
+    """The session memory budget cannot hold what a new session or a step would add; nothing
+    was computed or changed."""
+
+    code, http_status, grpc_status = "memory_budget_exceeded", 507, "RESOURCE_EXHAUSTED"
 
 
 class UnsupportedMediaType(ServiceError):

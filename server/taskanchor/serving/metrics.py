@@ -11,10 +11,11 @@ from taskanchor.serving.sessions import EvictionReason, Session, StoreStats
 # Stages of an act call, in the order they happen; the names of `timing_ms` in the reply, plus
 # encode_reply (measured after the reply was built, so only here).
 STAGES = ("decode", "queue", "encode", "adapter", "action_head", "infer", "encode_reply", "total")
+CLIENT_CLOSED = "client_closed"  # the status of a request whose client left before its reply
 _SECONDS = (0.0005, 0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0)
 _BATCH_SIZES = (1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64, 128)
 
-__all__ = ["CONTENT_TYPE", "STAGES", "ServerMetrics"]
+__all__ = ["CLIENT_CLOSED", "CONTENT_TYPE", "STAGES", "ServerMetrics"]
 
 
 class ServerMetrics:

@@ -23,13 +23,7 @@ from dataclasses import dataclass
 from taskanchor.policy import Policy, PolicyInput, PolicyMetadata
 from taskanchor.serving.auth import Caller
 from taskanchor.serving.batching import BatchingConfig, MicroBatcher
-from taskanchor.serving.errors import (
-    BadRequest,
-    Forbidden,
-    NotReady,
-    SessionNotFound,
-    StepConflict,
-)
+from taskanchor.serving.errors import BadRequest, NotReady, SessionNotFound, StepConflict
 from taskanchor.serving.metrics import ServerMetrics
 from taskanchor.serving.sessions import Session, SessionStore, StepReply
 from taskanchor.serving.validation import (
@@ -137,12 +131,10 @@ class PolicyService:
             memory=memory,
             memory_nbytes=policy.memory_nbytes(memory),
         )
-        stored = await self._store.add(session)
-        await self._observe_store()
-        if stored is None:
-            raise SessionNotFound(
-                session.session_id, "was evicted at once: one session exceeds the memory budget"
-            )
+        try:
+            stored = await self._store.add(session)
+        finally:
+            await self._observe_store()  # a refused add may have evicted nothing or expired some
         self.metrics.sessions_created.inc()
         return stored
 
@@ -184,6 +176,9 @@ class PolicyService:
             if stored is not None:
                 self.metrics.sessions_used.labels("replayed").inc()
                 return stored
+            # The budget is checked before the forward, so a refused step costs nothing.
+            predicted = session.memory_nbytes + session.step_growth_nbytes
+            await self._store.prepare_step(session_id, predicted)
             return await self._compute(policy, session, step, checked, timing)
 
     async def _compute(
@@ -218,11 +213,13 @@ class PolicyService:
             memory_frames=output.memory_frames,
             timing_ms=timing_ms,
         )
+        nbytes = policy.memory_nbytes(output.memory)
         committed = await self._store.replace(
             dataclasses.replace(
                 session,
                 memory=output.memory,
-                memory_nbytes=policy.memory_nbytes(output.memory),
+                memory_nbytes=nbytes,
+                step_growth_nbytes=nbytes - session.memory_nbytes,
                 memory_frames=output.memory_frames,
                 next_step=step + 1,
                 last_coordinate=output.coordinate,
@@ -231,8 +228,8 @@ class PolicyService:
             )
         )
         await self._observe_store()
-        if committed is None:
-            raise SessionNotFound(session.session_id, "was closed or evicted while this step ran")
+        if committed is None:  # closed by its client while this step ran
+            raise SessionNotFound()
         self.metrics.sessions_used.labels("computed").inc()
         self.metrics.observe_stages(timing_ms)
         return reply
@@ -246,12 +243,9 @@ class PolicyService:
 
     async def _owned(self, session_id: str, caller: Caller) -> Session:
         session = await self._store.get(session_id)
-        if session is None:
-            raise SessionNotFound(session_id)
-        if session.owner != caller:
-            raise Forbidden(
-                f"session {session_id!r} belongs to another API key: use the key that created it"
-            )
+        # Another key's session is answered as an unknown one: no reply tells that it exists.
+        if session is None or session.owner != caller:
+            raise SessionNotFound()
         return session
 
     def _lock(self, session_id: str) -> asyncio.Lock:

@@ -7,8 +7,9 @@ lives outside the process (Redis) keeps the same records, the memory serialised 
 session.
 
 The store stamps `created_at` and `last_used_at` with its own clock (unix seconds) and enforces
-the limits: a session idle longer than the TTL is gone, and when the session count or the memory
-total would exceed its limit the least recently used sessions are evicted.
+the limits (`SessionLimits`): a session idle longer than the TTL is gone, and when the session
+count, a key's quota or the memory total would exceed its limit the least recently used inactive
+sessions are evicted; an active session is never evicted, the new request is refused instead.
 """
 
 from __future__ import annotations
@@ -16,29 +17,39 @@ from __future__ import annotations
 import dataclasses
 import time
 from collections import OrderedDict
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Any, Protocol
 
 import numpy as np
 
+from taskanchor.serving.errors import MemoryBudgetExceeded, TooManySessions
+
 
 class EvictionReason(StrEnum):
     IDLE_TTL = "idle_ttl"
     MAX_SESSIONS = "max_sessions"
+    KEY_QUOTA = "key_quota"
     MEMORY_BUDGET = "memory_budget"
 
 
 @dataclass(frozen=True)
 class SessionLimits:
-    """idle_ttl_s: a session unused this long is evicted; max_sessions: the most open at once
-    (the least recently used goes first); memory_budget_bytes: the most memory all sessions may
-    hold together."""
+    """idle_ttl_s: a session unused this long is evicted; max_sessions: the most open at once;
+    memory_budget_bytes: the most memory all sessions may hold together; max_sessions_per_key:
+    the most one API key (or, without keys, the anonymous caller) may hold, None for no quota;
+    active_window_s: a session used this recently is active and is never evicted to make room.
+
+    To make room the least recently used inactive session goes first; with a per-key quota only
+    the caller's own sessions may go. When nothing may go the request is refused (429 or 507).
+    """
 
     idle_ttl_s: float = 900.0
     max_sessions: int = 1024
     memory_budget_bytes: int = 2 * 2**30
+    max_sessions_per_key: int | None = None
+    active_window_s: float = 60.0
 
     def __post_init__(self) -> None:
         if not self.idle_ttl_s > 0:
@@ -47,6 +58,12 @@ class SessionLimits:
             raise ValueError(f"max_sessions must be >= 1, got {self.max_sessions}")
         if self.memory_budget_bytes < 1:
             raise ValueError(f"memory_budget_bytes must be >= 1, got {self.memory_budget_bytes}")
+        if self.max_sessions_per_key is not None and self.max_sessions_per_key < 1:
+            raise ValueError(
+                f"max_sessions_per_key must be >= 1 or unset, got {self.max_sessions_per_key}"
+            )
+        if not self.active_window_s > 0:
+            raise ValueError(f"active_window_s must be > 0, got {self.active_window_s}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -75,6 +92,7 @@ class Session:
     last_coordinate: float | None = None
     last_reply: StepReply | None = field(default=None, repr=False)  # the reply to next_step - 1
     last_observation_digest: str | None = None  # of the observation that produced last_reply
+    step_growth_nbytes: int = 0  # what the last step added to memory_nbytes; the next adds as much
     created_at: float = 0.0  # unix seconds, stamped by the store
     last_used_at: float = 0.0
 
@@ -89,18 +107,25 @@ EvictionListener = Callable[[Session, EvictionReason], None]
 
 
 class SessionStore(Protocol):
-    async def add(self, session: Session) -> Session | None:
-        """Store a new session, evicting others if the limits require; returns it as stored,
-        None when its memory alone exceeds the budget."""
+    async def add(self, session: Session) -> Session:
+        """Store a new session, evicting inactive ones if the limits require; returns it as
+        stored. Raises `TooManySessions` or `MemoryBudgetExceeded` (nothing evicted) when no
+        session may go to make room."""
         ...
 
     async def get(self, session_id: str) -> Session | None:
         """The session, or None when it is unknown, closed or expired."""
         ...
 
+    async def prepare_step(self, session_id: str, nbytes: int) -> None:
+        """Before a step is computed: mark the session used now (active, so not evicted while
+        it steps) and make the budget hold it at `nbytes`, evicting inactive others as `add`
+        does; raises `MemoryBudgetExceeded` (nothing evicted or changed) if it cannot."""
+        ...
+
     async def replace(self, session: Session) -> Session | None:
         """Commit a new record of an existing session; None when it is gone (closed or evicted
-        meanwhile, or its memory alone exceeds the budget)."""
+        meanwhile)."""
         ...
 
     async def remove(self, session_id: str) -> bool:
@@ -129,17 +154,20 @@ class InMemorySessionStore:
         self._sessions: OrderedDict[str, Session] = OrderedDict()  # least recently used first
         self._memory_bytes = 0
 
-    async def add(self, session: Session) -> Session | None:
+    async def add(self, session: Session) -> Session:
         if session.session_id in self._sessions:
             raise ValueError(f"session {session.session_id!r} exists already")
         await self.expire_idle()
-        while len(self._sessions) >= self.limits.max_sessions:
-            self._evict(next(iter(self._sessions)), EvictionReason.MAX_SESSIONS)
+        owner, quota = session.owner, self.limits.max_sessions_per_key
+        if quota is not None and sum(s.owner == owner for s in self._sessions.values()) >= quota:
+            self._evict_or_refuse(owner, EvictionReason.KEY_QUOTA, self._quota_full(quota))
+        if len(self._sessions) >= self.limits.max_sessions:
+            self._evict_or_refuse(owner, EvictionReason.MAX_SESSIONS, self._server_full())
+        self._fit_budget(owner, session.memory_nbytes, None, "a new session")
         now = self._clock()
         stored = dataclasses.replace(session, created_at=now, last_used_at=now)
         self._put(stored)
-        self._enforce_budget(stored.session_id)
-        return self._sessions.get(stored.session_id)
+        return stored
 
     async def get(self, session_id: str) -> Session | None:
         session = self._sessions.get(session_id)
@@ -148,13 +176,25 @@ class InMemorySessionStore:
             return None
         return session
 
+    async def prepare_step(self, session_id: str, nbytes: int) -> None:
+        session = await self.get(session_id)
+        if session is None:
+            return  # gone: the commit finds it gone too
+        what = f"this step (the session would hold {nbytes} bytes)"
+        self._fit_budget(session.owner, nbytes - session.memory_nbytes, session_id, what)
+        self._put(dataclasses.replace(session, last_used_at=self._clock()))
+
     async def replace(self, session: Session) -> Session | None:
         if await self.get(session.session_id) is None:
             return None
         stored = dataclasses.replace(session, last_used_at=self._clock())
         self._put(stored)
-        self._enforce_budget(stored.session_id)
-        return self._sessions.get(stored.session_id)
+        # Concurrent steps each made room for themselves alone: shed what they overshot if
+        # inactive sessions allow it, else keep the (at most a frame per step) overshoot.
+        victims = self._budget_victims(stored.owner, 0, stored.session_id)
+        for victim in victims or ():
+            self._evict(victim, EvictionReason.MEMORY_BUDGET)
+        return stored
 
     async def remove(self, session_id: str) -> bool:
         session = self._sessions.pop(session_id, None)
@@ -172,8 +212,72 @@ class InMemorySessionStore:
     async def stats(self) -> StoreStats:
         return StoreStats(sessions=len(self._sessions), memory_bytes=self._memory_bytes)
 
+    # ---- the eviction rules -------------------------------------------------------------------
+
     def _idle(self, session: Session) -> bool:
         return self._clock() - session.last_used_at > self.limits.idle_ttl_s
+
+    def _evictable(self, owner: str | None, keep: str | None) -> Iterator[Session]:
+        """Sessions that may go to make room for `owner`, least recently used first: inactive
+        ones, and with a per-key quota only the owner's own."""
+        now, own_only = self._clock(), self.limits.max_sessions_per_key is not None
+        for session in self._sessions.values():
+            if now - session.last_used_at <= self.limits.active_window_s:
+                return  # LRU order: every later session is active too
+            if session.session_id != keep and (not own_only or session.owner == owner):
+                yield session
+
+    def _evict_or_refuse(self, owner: str | None, reason: EvictionReason, refusal: str) -> None:
+        victim = next(self._evictable(owner, None), None)
+        if victim is None:
+            raise TooManySessions(refusal)
+        self._evict(victim.session_id, reason)
+
+    def _budget_victims(self, owner: str | None, extra: int, keep: str | None) -> list[str] | None:
+        """The sessions to evict so that `extra` more bytes fit the budget; None if they cannot."""
+        overflow = self._memory_bytes + extra - self.limits.memory_budget_bytes
+        victims: list[str] = []
+        for session in self._evictable(owner, keep):
+            if overflow <= 0:
+                break
+            victims.append(session.session_id)
+            overflow -= session.memory_nbytes
+        return victims if overflow <= 0 else None
+
+    def _fit_budget(self, owner: str | None, extra: int, keep: str | None, what: str) -> None:
+        budget = self.limits.memory_budget_bytes
+        held = 0 if keep is None else self._sessions[keep].memory_nbytes
+        victims = None if held + extra > budget else self._budget_victims(owner, extra, keep)
+        if victims is None:
+            alone = held + extra > budget
+            raise MemoryBudgetExceeded(
+                f"{what} needs {extra} more bytes of session memory; the server's budget of "
+                f"{budget} bytes (--memory-budget-mb) "
+                + (
+                    "is smaller than one session of that size"
+                    if alone
+                    else f"holds {self._memory_bytes} bytes, of sessions that may not be evicted"
+                )
+                + ". Nothing was computed or changed: "
+                + ("close the session and start a smaller episode" if alone else "retry later")
+            )
+        for victim in victims:
+            self._evict(victim, EvictionReason.MEMORY_BUDGET)
+
+    def _quota_full(self, quota: int) -> str:
+        return (
+            f"this API key holds its quota of {quota} sessions (--max-sessions-per-key), each "
+            f"used in the last {self.limits.active_window_s:g} s: close one "
+            "(DELETE /v1/sessions/{id}) or retry once one has been idle that long"
+        )
+
+    def _server_full(self) -> str:
+        others = ", or owned by other API keys" if self.limits.max_sessions_per_key else ""
+        return (
+            f"the server holds its limit of {self.limits.max_sessions} sessions "
+            f"(--max-sessions), each used in the last {self.limits.active_window_s:g} s{others}: "
+            "close a session or retry later"
+        )
 
     def _put(self, session: Session) -> None:
         old = self._sessions.pop(session.session_id, None)
@@ -181,15 +285,6 @@ class InMemorySessionStore:
             self._memory_bytes -= old.memory_nbytes
         self._sessions[session.session_id] = session
         self._memory_bytes += session.memory_nbytes
-
-    def _enforce_budget(self, stored: str) -> None:
-        """After `stored` was put: evict it if its memory alone exceeds the budget, else the
-        least recently used others until the total fits (`stored` is the most recent)."""
-        budget = self.limits.memory_budget_bytes
-        if self._sessions[stored].memory_nbytes > budget:
-            self._evict(stored, EvictionReason.MEMORY_BUDGET)
-        while self._memory_bytes > budget:
-            self._evict(next(iter(self._sessions)), EvictionReason.MEMORY_BUDGET)
 
     def _evict(self, session_id: str, reason: EvictionReason) -> None:
         session = self._sessions.pop(session_id)

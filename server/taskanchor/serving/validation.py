@@ -16,7 +16,7 @@ import numpy as np
 
 from taskanchor.policy import CameraSpec, PolicyMetadata
 from taskanchor.serving.errors import BadRequest, InvalidObservation
-from taskanchor_client.codec import array_from_json
+from taskanchor_client.codec import array_from_json, preview
 
 MAX_INSTRUCTION_CHARS = 1000
 MAX_SESSION_ID_CHARS = 128
@@ -122,16 +122,19 @@ def _digest(images: Mapping[str, np.ndarray], state: np.ndarray) -> str:
 
 
 def check_step(step: object) -> int:
-    if isinstance(step, bool) or not isinstance(step, int) or step < 0:
+    whole = _whole_number(step)
+    if whole is None or whole < 0:
         raise BadRequest(
-            f"step must be a non-negative integer (0 for the first call), got {step!r}"
+            f"step must be a non-negative integer (0 for the first call), got {preview(step)}"
         )
-    return step
+    return whole
 
 
 def check_instruction(instruction: object) -> str:
     if not isinstance(instruction, str) or not instruction.strip():
-        raise BadRequest(f"instruction must be a non-empty string, got {instruction!r:.80}")
+        raise BadRequest(f"instruction must be a non-empty string, got {preview(instruction)}")
+    if not instruction.isascii() and _unencodable(instruction):
+        raise BadRequest("instruction must be Unicode text: it holds an unpaired surrogate")
     if len(instruction) > MAX_INSTRUCTION_CHARS:
         raise BadRequest(
             f"instruction has {len(instruction)} characters; at most {MAX_INSTRUCTION_CHARS}"
@@ -143,18 +146,39 @@ def check_seed(seed: object) -> int | None:
     """None (the server picks one) or an integer in [0, 2**64)."""
     if seed is None:
         return None
-    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < SEED_LIMIT:
-        raise BadRequest(f"seed must be an integer in [0, 2**64) or absent, got {seed!r:.80}")
-    return seed
+    whole = _whole_number(seed)
+    if whole is None or not 0 <= whole < SEED_LIMIT:
+        raise BadRequest(f"seed must be an integer in [0, 2**64) or absent, got {preview(seed)}")
+    return whole
 
 
 def check_session_id(session_id: object) -> str:
     if not isinstance(session_id, str) or not 0 < len(session_id) <= MAX_SESSION_ID_CHARS:
+        # Its kind and length only: a refused request's log line carries no session id.
+        got = f"{len(session_id)} characters" if isinstance(session_id, str) else _kind(session_id)
         raise BadRequest(
-            f"session_id must be the non-empty string POST /v1/sessions returned, "
-            f"got {session_id!r:.80}"
+            f"session_id must be the non-empty string POST /v1/sessions returned "
+            f"(at most {MAX_SESSION_ID_CHARS} characters), got {got}"
         )
     return session_id
+
+
+def _unencodable(text: str) -> bool:
+    """JSON can spell a lone surrogate; msgpack and protobuf replies could not carry it."""
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError:
+        return True
+    return False
+
+
+def _whole_number(value: object) -> int | None:
+    """An int, or a float with no fraction (JSON has one number type: 3.0 is the integer 3)."""
+    if isinstance(value, int) and not isinstance(value, bool):
+        return value
+    if isinstance(value, float) and value.is_integer():
+        return int(value)
+    return None
 
 
 def _kind(value: Any) -> str:
@@ -163,4 +187,4 @@ def _kind(value: Any) -> str:
 
 def _listing(names: Iterable[object], what: str) -> str:
     listed = sorted(str(name) for name in names)
-    return f"{what} {listed} " if listed else ""
+    return f"{what} {preview(listed)} " if listed else ""

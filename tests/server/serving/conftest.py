@@ -22,6 +22,7 @@ import numpy as np
 import pytest
 import torch
 from support.server_process import free_port, wait_until_ready
+from support.tiny_policy import save_tiny_checkpoint
 
 from taskanchor.backbone import BackboneConfig
 from taskanchor.backbone.tokenizer import vocabulary_of
@@ -392,6 +393,12 @@ def sim_episode(
         return instruction, observations, replies
     finally:
         env.close()
+
+
+@pytest.fixture(scope="session")
+def tiny_checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """support.tiny_policy's checkpoint: the policy at toy size, random weights."""
+    return save_tiny_checkpoint(tmp_path_factory.mktemp("tiny-checkpoint"))
 
 
 @pytest.fixture(scope="session")

@@ -1,5 +1,6 @@
-"""API keys: required on every call but health and metrics, a session answers only to the key
-that created it, and only digests of the keys are kept."""
+"""API keys: required on every call but health and metrics (the API document and /docs too), a
+session answers only to the key that created it, another key's session is answered exactly as an
+unknown one (no existence oracle), and only digests of the keys are kept."""
 
 from __future__ import annotations
 
@@ -84,6 +85,16 @@ def test_health_and_metrics_need_no_key(server):
         assert anonymous.get(path).status_code == 200
 
 
+def test_the_api_document_and_docs_need_a_key(server):
+    anonymous, alpha = server.http(), server.http(**_bearer(ALPHA))
+    for path in ("/openapi.json", "/docs", "/docs/swagger-ui-bundle.js"):
+        _error(anonymous.get(path), 401, "unauthenticated")
+        assert alpha.get(path).status_code == 200, path
+    document = alpha.get("/openapi.json").json()
+    assert document["security"] == [{"apiKey": []}]
+    assert document["paths"]["/healthz"]["get"]["security"] == []
+
+
 def test_every_other_endpoint_needs_a_known_key(server):
     anonymous, wrong = server.http(), server.http(**_bearer("wrong"))
     assert "Authorization: Bearer" in _error(anonymous.get("/v1/metadata"), 401, "unauthenticated")
@@ -104,7 +115,7 @@ def test_a_session_answers_only_to_its_key(server, episode):
     act_body = codec.packb({"step": 1, "observation": episode[1]})
     by_body = codec.packb({"session_id": sid, "step": 1, "observation": episode[1]})
     for client, status, code in (
-        (beta, 403, "forbidden"),
+        (beta, 404, "session_not_found"),
         (anonymous, 401, "unauthenticated"),
         (wrong, 401, "unauthenticated"),
     ):
@@ -114,8 +125,17 @@ def test_a_session_answers_only_to_its_key(server, episode):
         )
         _error(client.post("/act", content=by_body, headers=MSGPACK), status, code)
         _error(client.delete(f"/v1/sessions/{sid}"), status, code)
-    message = _error(beta.get(f"/v1/sessions/{sid}"), 403, "forbidden")
-    assert "the key that created it" in message
+    # Byte for byte the reply to a session that does not exist.
+    unknown = "0" * 32
+    for theirs, none in (
+        (beta.get(f"/v1/sessions/{sid}"), beta.get(f"/v1/sessions/{unknown}")),
+        (beta.delete(f"/v1/sessions/{sid}"), beta.delete(f"/v1/sessions/{unknown}")),
+        (
+            beta.post(f"/v1/sessions/{sid}/act", content=act_body, headers=MSGPACK),
+            beta.post(f"/v1/sessions/{unknown}/act", content=act_body, headers=MSGPACK),
+        ),
+    ):
+        assert (theirs.status_code, theirs.content) == (none.status_code, none.content)
 
     # Untouched: the next step equals that of a fresh session with the same seed.
     assert server.session(alpha, sid)["next_step"] == 1
@@ -152,7 +172,10 @@ def test_grpc_keys(server, episode, to_proto):
     ):
         with pytest.raises(grpc.RpcError) as failure:
             call()
-        assert failure.value.code() == grpc.StatusCode.PERMISSION_DENIED
+        assert failure.value.code() == grpc.StatusCode.NOT_FOUND
+        with pytest.raises(grpc.RpcError) as unknown:
+            stub.GetSession(policy_pb2.GetSessionRequest(session_id="0" * 32), metadata=beta)
+        assert failure.value.details() == unknown.value.details()
     with pytest.raises(grpc.RpcError) as failure:
         stub.Act(request, metadata=[("authorization", "Bearer wrong")])
     assert failure.value.code() == grpc.StatusCode.UNAUTHENTICATED

@@ -291,7 +291,15 @@ def test_bad_encoding(server, victim, episode, fresh_step1, case):
 
 # ---- the other fields of the act bodies -------------------------------------------------------
 
-STEP_CASES = {"missing": None, "negative": -1, "string": "1", "bool": True, "float": 1.0}
+STEP_CASES = {
+    "missing": None,
+    "negative": -1,
+    "string": "1",
+    "bool": True,
+    "fraction": 1.5,
+    "infinite": float("inf"),
+    "NaN": float("nan"),
+}
 
 
 @pytest.mark.parametrize("case", sorted(STEP_CASES))

@@ -3,22 +3,28 @@ standard `grpc.health.v1.Health` service, on a `grpc.aio` server in the event lo
 
 Every handler goes through `_abort_with`: a service error becomes its status code and message; any
 other exception is logged here with its traceback and becomes INTERNAL with a short message.
+Requests are parsed by a lenient deserializer, so bytes that are not the method's message reach
+the handler as `MalformedMessage` and are refused with INVALID_ARGUMENT, not gRPC's UNKNOWN.
 """
 
 from __future__ import annotations
 
+import asyncio
 import functools
 import logging
 import time
 from collections.abc import AsyncIterator, Awaitable, Callable
+from dataclasses import dataclass
 from typing import Any, NoReturn, TypeVar
 
 import grpc
+from google.protobuf.message import DecodeError
 from grpc_health.v1 import health, health_pb2, health_pb2_grpc
 
 from taskanchor.policy import PolicyMetadata
 from taskanchor.serving.auth import ApiKeys, Caller
-from taskanchor.serving.errors import InvalidObservation, ServiceError
+from taskanchor.serving.errors import BadRequest, InvalidObservation, ServiceError
+from taskanchor.serving.metrics import CLIENT_CLOSED
 from taskanchor.serving.service import PolicyService, RequestTiming
 from taskanchor.serving.sessions import Session, StepReply
 from taskanchor_client.codec import array_from_tensor, array_to_tensor
@@ -101,6 +107,59 @@ def _array(tensor: policy_pb2.Tensor, what: str) -> Any:
         raise InvalidObservation(f"{what}: {error}") from None
 
 
+@dataclass(frozen=True)
+class MalformedMessage:
+    """What a handler gets for request bytes that do not parse as its message."""
+
+    message_type: str
+    error: str
+
+    def refusal(self) -> BadRequest:
+        return BadRequest(
+            f"the request is not a valid {self.message_type} protobuf message ({self.error}); "
+            "send it as the client's generated stubs serialise it"
+        )
+
+
+def _lenient(message_type: Any) -> Callable[[bytes], Any]:
+    """A request deserializer that hands over malformed bytes as `MalformedMessage`."""
+
+    def deserialize(data: bytes) -> Any:
+        try:
+            return message_type.FromString(data)
+        except DecodeError as error:
+            return MalformedMessage(message_type.DESCRIPTOR.name, str(error) or "unparsable")
+
+    return deserialize
+
+
+def _well_formed(request: Any) -> Any:
+    if isinstance(request, MalformedMessage):
+        raise request.refusal()
+    return request
+
+
+def method_handlers(servicer: PolicyServicer) -> dict[str, grpc.RpcMethodHandler]:
+    """The generated stubs' handlers of every method of the service, with `_lenient` parsing."""
+    service = policy_pb2.DESCRIPTOR.services_by_name["PolicyService"]
+    handlers = {}
+    for method in service.methods:
+        streaming = method.client_streaming
+        if streaming != method.server_streaming:
+            raise TypeError(f"{method.name}: only unary and bidirectional methods are served")
+        make = (
+            grpc.stream_stream_rpc_method_handler
+            if streaming
+            else grpc.unary_unary_rpc_method_handler
+        )
+        handlers[method.name] = make(
+            getattr(servicer, method.name),
+            request_deserializer=_lenient(getattr(policy_pb2, method.input_type.name)),
+            response_serializer=getattr(policy_pb2, method.output_type.name).SerializeToString,
+        )
+    return handlers
+
+
 # ---- the servicer -----------------------------------------------------------------------------
 
 
@@ -124,7 +183,10 @@ def _unary(
     ) -> Reply:
         started, status = time.perf_counter(), "OK"
         try:
-            return await handler(self, request, context)
+            return await handler(self, _well_formed(request), context)
+        except asyncio.CancelledError:
+            status = CLIENT_CLOSED  # the client cancelled or went away: nobody to answer
+            raise
         except Exception as error:
             status = error.grpc_status if isinstance(error, ServiceError) else "INTERNAL"
             await _abort_with(context, error)
@@ -180,7 +242,10 @@ class PolicyServicer(policy_pb2_grpc.PolicyServiceServicer):
         try:
             caller = self._caller(context)
             async for request in request_iterator:
-                yield await self._act(request, caller, time.perf_counter())
+                yield await self._act(_well_formed(request), caller, time.perf_counter())
+        except asyncio.CancelledError:
+            status = CLIENT_CLOSED
+            raise
         except Exception as error:
             status = error.grpc_status if isinstance(error, ServiceError) else "INTERNAL"
             await _abort_with(context, error)
@@ -224,7 +289,11 @@ class GrpcFrontend:
                 ("grpc.max_send_message_length", self.max_message_bytes),
             ]
         )
-        policy_pb2_grpc.add_PolicyServiceServicer_to_server(self.servicer, self.server)
+        handlers = method_handlers(self.servicer)
+        self.server.add_generic_rpc_handlers(
+            (grpc.method_handlers_generic_handler(SERVICE_NAME, handlers),)
+        )
+        self.server.add_registered_method_handlers(SERVICE_NAME, handlers)
         health_pb2_grpc.add_HealthServicer_to_server(self.health, self.server)
         bound = self.server.add_insecure_port(f"{_grpc_host(host)}:{port}")
         if bound == 0:

@@ -9,19 +9,23 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
+import swagger_ui_bundle
 from fastapi import FastAPI, Request, Response
-from fastapi.openapi.utils import get_openapi
-from pydantic.json_schema import models_json_schema
+from fastapi.openapi.docs import get_swagger_ui_html
+from fastapi.responses import FileResponse, JSONResponse
 from starlette.exceptions import HTTPException
+from starlette.requests import ClientDisconnect
+from starlette.routing import Match
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from taskanchor import __version__
 from taskanchor.serving.auth import ApiKeys, Caller
 from taskanchor.serving.errors import BadRequest, NotReady, ServiceError, TooLarge
+from taskanchor.serving.metrics import CLIENT_CLOSED, ServerMetrics
 from taskanchor.serving.metrics import CONTENT_TYPE as METRICS_CONTENT_TYPE
-from taskanchor.serving.metrics import ServerMetrics
 from taskanchor.serving.service import PolicyService, RequestTiming
 from taskanchor.serving.transports import schemas
 from taskanchor.serving.transports.wire import (
@@ -46,16 +50,20 @@ the request's encoding. The wire protocol is docs/protocol.md in the repository.
 """
 
 _ERRORS = {
-    400: "malformed body or field",
+    400: "malformed body or field, or an instruction the model cannot read",
     401: "missing or unknown API key",
-    403: "the session belongs to another API key",
-    404: "unknown or expired session: create a new session",
+    404: "no such session (unknown, expired, evicted, closed, or another key's): create a new one",
     409: "step out of order, or a retry with a different observation",
     413: "body larger than the server's limit",
     415: "Content-Type neither application/json nor application/msgpack",
     422: "observation does not match /v1/metadata",
+    429: "the session limit (the key's quota or the server's) is full of active sessions",
     503: "model still loading",
+    507: "the session memory budget cannot hold the new session or the step; nothing changed",
 }
+_OUTCOME = "taskanchor.outcome"  # scope key: an outcome that has no HTTP status
+DOCS_ASSETS = Path(swagger_ui_bundle.swagger_ui_path)  # Swagger UI, served from the package
+_ASSETS = ("swagger-ui-bundle.js", "swagger-ui.css", "favicon-32x32.png")
 
 
 def _both_encodings(model: type) -> dict[str, Any]:
@@ -64,7 +72,10 @@ def _both_encodings(model: type) -> dict[str, Any]:
 
 
 def _errors(*codes: int) -> dict[int | str, dict[str, Any]]:
-    return {code: {"model": schemas.ErrorReply, "description": _ERRORS[code]} for code in codes}
+    return {
+        code: {"description": _ERRORS[code], "content": _both_encodings(schemas.ErrorReply)}
+        for code in codes
+    }
 
 
 def _responses(model: type, status: int, *errors: int) -> dict[int | str, dict[str, Any]]:
@@ -74,6 +85,15 @@ def _responses(model: type, status: int, *errors: int) -> dict[int | str, dict[s
 
 def _body(model: type) -> dict[str, Any]:
     return {"requestBody": {"required": True, "content": _both_encodings(model)}}
+
+
+def _session_links() -> dict[str, Any]:
+    """What a created session's id leads to (OpenAPI links: schemathesis follows them)."""
+    parameters = {"session_id": "$response.body#/session_id"}
+    return {
+        name: {"operationId": name, "parameters": parameters}
+        for name in ("get_session", "act", "close_session")
+    }
 
 
 @dataclass(frozen=True)
@@ -91,64 +111,114 @@ class HttpFrontend:
         self.max_request_bytes = max_request_bytes
 
     def build_app(self) -> FastAPI:
+        # FastAPI's own /docs loads Swagger UI from a CDN and, like /openapi.json, takes no
+        # key: both are served below instead.
         app = FastAPI(
-            title="TaskAnchor policy server", version=__version__, description=DESCRIPTION
+            title="TaskAnchor policy server",
+            version=__version__,
+            description=DESCRIPTION,
+            openapi_url=None,
+            docs_url=None,
+            redoc_url=None,
         )
         app.add_middleware(_RequestMetrics, metrics=self.service.metrics)
         app.add_exception_handler(ServiceError, self._service_error)
         app.add_exception_handler(HTTPException, self._http_error)
+        app.add_exception_handler(ClientDisconnect, self._client_closed)
         app.add_exception_handler(Exception, self._unexpected_error)
-        route = app.add_api_route
-        route("/healthz", self.healthz, methods=["GET"], responses=_responses(schemas.Health, 200))
+        self._add_routes(app)
+        self._add_docs(app)
+        return app
+
+    def _add_routes(self, app: FastAPI) -> None:
+        def route(path: str, endpoint: Any, method: str, **options: Any) -> None:
+            app.add_api_route(
+                path, endpoint, methods=[method], operation_id=endpoint.__name__, **options
+            )
+
+        route("/healthz", self.healthz, "GET", responses=_responses(schemas.Health, 200))
+        route("/readyz", self.readyz, "GET", responses=_responses(schemas.Health, 200, 503))
         route(
-            "/readyz", self.readyz, methods=["GET"], responses=_responses(schemas.Health, 200, 503)
+            "/metrics",
+            self.metrics,
+            "GET",
+            response_class=Response,
+            responses={200: {"content": {"text/plain": {"schema": {"type": "string"}}}}},
         )
-        route("/metrics", self.metrics, methods=["GET"], response_class=Response)
         route(
             "/v1/metadata",
             self.metadata,
-            methods=["GET"],
+            "GET",
             responses=_responses(schemas.Metadata, 200, 401, 503),
         )
+        created = _responses(schemas.Session, 201, 400, 401, 413, 415, 429, 503, 507)
+        created[201]["links"] = _session_links()
         route(
             "/v1/sessions",
             self.create_session,
-            methods=["POST"],
+            "POST",
             status_code=201,
-            responses=_responses(schemas.Session, 201, 400, 401, 413, 415, 503),
+            responses=created,
             openapi_extra=_body(schemas.CreateSessionRequest),
         )
         route(
             "/v1/sessions/{session_id}",
             self.get_session,
-            methods=["GET"],
-            responses=_responses(schemas.Session, 200, 401, 403, 404, 503),
+            "GET",
+            responses=_responses(schemas.Session, 200, 400, 401, 404, 503),
         )
         route(
             "/v1/sessions/{session_id}",
             self.close_session,
-            methods=["DELETE"],
+            "DELETE",
             status_code=204,
             response_class=Response,
-            responses={204: {"description": "closed"}, **_errors(401, 403, 404, 503)},
+            responses={204: {"description": "closed"}, **_errors(400, 401, 404, 503)},
         )
-        act_errors = (400, 401, 403, 404, 409, 413, 415, 422, 503)
+        act_errors = (400, 401, 404, 409, 413, 415, 422, 503, 507)
         route(
             "/v1/sessions/{session_id}/act",
             self.act,
-            methods=["POST"],
+            "POST",
             responses=_responses(schemas.ActReply, 200, *act_errors),
             openapi_extra=_body(schemas.ActRequest),
         )
         route(
             "/act",
             self.act_by_body,
-            methods=["POST"],
+            "POST",
             responses=_responses(schemas.ActReply, 200, *act_errors),
             openapi_extra=_body(schemas.ActBySessionRequest),
         )
-        app.openapi = lambda: _openapi(app)  # type: ignore[method-assign]
-        return app
+
+    def _add_docs(self, app: FastAPI) -> None:
+        """/openapi.json and Swagger UI at /docs, from the package (no CDN), behind the key."""
+        document = schemas.OpenApiDocument(app, self.api_keys.enabled)
+
+        async def openapi(request: Request) -> Response:
+            self._caller(request)
+            metadata = self.service.metadata if self.service.ready else None
+            return JSONResponse(document.render(metadata))
+
+        async def docs(request: Request) -> Response:
+            self._caller(request)
+            return get_swagger_ui_html(
+                openapi_url="/openapi.json",
+                title=f"{app.title} - Swagger UI",
+                swagger_js_url="/docs/swagger-ui-bundle.js",
+                swagger_css_url="/docs/swagger-ui.css",
+                swagger_favicon_url="/docs/favicon-32x32.png",
+            )
+
+        async def asset(name: str, request: Request) -> Response:
+            self._caller(request)
+            if name not in _ASSETS:
+                raise HTTPException(404, "no such file")
+            return FileResponse(DOCS_ASSETS / name)
+
+        app.add_api_route("/openapi.json", openapi, methods=["GET"], include_in_schema=False)
+        app.add_api_route("/docs", docs, methods=["GET"], include_in_schema=False)
+        app.add_api_route("/docs/{name}", asset, methods=["GET"], include_in_schema=False)
 
     # ---- endpoints --------------------------------------------------------------------------
 
@@ -236,19 +306,38 @@ class HttpFrontend:
 
     async def _service_error(self, request: Request, error: Exception) -> Response:
         assert isinstance(error, ServiceError)
-        log.info("%s %s: %s %s", request.method, request.url.path, error.code, error.message)
+        # The route's template, not its path: a refused request's log line names no session.
+        log.info("%s %s: %s %s", request.method, _template(request), error.code, error.message)
         return self._reply(error_to_wire(error), self._encoding(request), status=error.http_status)
 
     async def _http_error(self, request: Request, error: Exception) -> Response:
         assert isinstance(error, HTTPException)
         code = {404: "not_found", 405: "method_not_allowed"}.get(error.status_code, "bad_request")
+        headers = dict(error.headers or {})
+        if error.status_code == 405:  # every method of the path, not only its first route's
+            headers["Allow"] = ", ".join(_allowed_methods(request))
         body = {
             "error": {
                 "code": code,
-                "message": f"{request.method} {request.url.path}: {error.detail}",
+                "message": f"{request.method} {_template(request)}: {error.detail}",
             }
         }
-        return self._reply(body, Encoding.JSON, status=error.status_code)
+        return Response(
+            encode(body, Encoding.JSON),
+            status_code=error.status_code,
+            media_type=Encoding.JSON.media_type,
+            headers=headers,
+        )
+
+    async def _client_closed(self, request: Request, error: Exception) -> Response:
+        # Not a server fault (flaky robot Wi-Fi): counted as its own outcome, logged once.
+        request.scope[_OUTCOME] = CLIENT_CLOSED
+        log.info(
+            "%s %s: the client closed the connection mid-request",
+            request.method,
+            _template(request),
+        )
+        return Response(status_code=499)  # nobody reads it: uvicorn drops sends after a close
 
     async def _unexpected_error(self, request: Request, error: Exception) -> Response:
         # The traceback goes to the server log; the client gets a message, never the trace.
@@ -289,20 +378,20 @@ def _too_large(limit: int, size: int | None = None) -> TooLarge:
     )
 
 
-def _openapi(app: FastAPI) -> dict[str, Any]:
-    """FastAPI's document plus the request schemas it cannot see (bodies are read by hand)."""
-    if app.openapi_schema is None:
-        document = get_openapi(
-            title=app.title, version=app.version, description=app.description, routes=app.routes
-        )
-        _, definitions = models_json_schema(
-            [(model, "validation") for model in schemas.REQUEST_MODELS],
-            ref_template="#/components/schemas/{model}",
-        )
-        components = document.setdefault("components", {}).setdefault("schemas", {})
-        components.update(definitions["$defs"])
-        app.openapi_schema = document
-    return app.openapi_schema
+def _template(request: Request) -> str:
+    """The matched route's path template (`/v1/sessions/{session_id}`), else the path."""
+    route = request.scope.get("route")
+    return getattr(route, "path", None) or request.url.path
+
+
+def _allowed_methods(request: Request) -> list[str]:
+    """The methods of every route whose path matches the request's."""
+    methods: set[str] = set()
+    for route in request.app.routes:
+        route_methods = getattr(route, "methods", None)
+        if route_methods and route.matches(request.scope)[0] is not Match.NONE:
+            methods |= route_methods
+    return sorted(methods)
 
 
 class _RequestMetrics:
@@ -331,4 +420,5 @@ class _RequestMetrics:
             route = scope.get("route")
             endpoint = getattr(route, "path", "unmatched")
             seconds = time.perf_counter() - started
-            self.metrics.observe_request("http", endpoint, str(status), seconds)
+            outcome = scope.get(_OUTCOME, str(status))
+            self.metrics.observe_request("http", endpoint, outcome, seconds)

@@ -31,6 +31,7 @@ from taskanchor.serving.service import PolicyService, RequestTiming
 from taskanchor.serving.sessions import StepReply
 from taskanchor.serving.transports.wire import Encoding, decode_map, metadata_to_wire
 from taskanchor_client import codec
+from taskanchor_client.codec import preview
 
 log = logging.getLogger(__name__)
 
@@ -162,7 +163,8 @@ class OpenpiWebSocket:
             episode.next_step = 0
         elif prompt is not None and prompt != episode.instruction:
             raise BadRequest(
-                f"the prompt changed mid-episode from {episode.instruction!r} to {prompt!r:.80}; "
+                f"the prompt changed mid-episode from {preview(episode.instruction)} to "
+                f"{preview(prompt)}; "
                 'send {"endpoint": "reset"} to start a new episode with a new prompt'
             )
         return episode.session_id
