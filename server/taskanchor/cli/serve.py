@@ -69,7 +69,27 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     )
     _option(parser, "--session-ttl-s", 900.0, "evict a session idle this long", type=float)
     _option(
-        parser, "--max-sessions", 1024, "most open sessions (least recently used evicted)", type=int
+        parser,
+        "--max-sessions",
+        1024,
+        "most open sessions (the least recently used inactive one evicted)",
+        type=int,
+    )
+    _option(
+        parser,
+        "--max-sessions-per-key",
+        None,
+        "most open sessions of one API key (of all callers together without keys); making room "
+        "evicts only the caller's own sessions (unset: no quota)",
+        type=int,
+    )
+    _option(
+        parser,
+        "--session-active-s",
+        60.0,
+        "a session used this recently is active: never evicted to make room, the new session or "
+        "step is refused (429 / 507) instead",
+        type=float,
     )
     _option(
         parser, "--memory-budget-mb", 2048.0, "most session memory in all (LRU evicted)", type=float
@@ -107,6 +127,8 @@ def config_from_args(args: argparse.Namespace) -> ServerConfig:
             idle_ttl_s=args.session_ttl_s,
             max_sessions=args.max_sessions,
             memory_budget_bytes=int(args.memory_budget_mb * MB),
+            max_sessions_per_key=args.max_sessions_per_key,
+            active_window_s=args.session_active_s,
         ),
     )
 

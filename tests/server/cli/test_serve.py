@@ -30,6 +30,8 @@ def test_defaults_serve_the_shipped_policy_on_the_documented_ports():
     assert config.model.memory_path == "serving" and config.model.device == "auto"
     assert config.batching.max_batch_size == 16 and config.batching.max_wait_ms == 2.0
     assert config.max_request_bytes == 16 * 2**20
+    assert config.sessions.max_sessions_per_key is None  # no quota unless asked for
+    assert config.sessions.active_window_s == 60.0
     assert build_parser().parse_args(["serve"]).api_key == []
 
 
@@ -39,6 +41,7 @@ def test_flags_set_every_limit():
         "--max-batch-size", "4", "--max-wait-ms", "7.5", "--session-ttl-s", "30",
         "--max-sessions", "9", "--memory-budget-mb", "1.5", "--max-request-mb", "2",
         "--memory-path", "reference", "--device", "cpu", "--threads", "3",
+        "--max-sessions-per-key", "4", "--session-active-s", "5",
     )  # fmt: skip
     assert (config.host, config.http_port, config.grpc_port) == ("127.0.0.1", 1, 2)
     assert (config.model.checkpoint, config.model.memory_path) == ("/ckpt", "reference")
@@ -46,6 +49,7 @@ def test_flags_set_every_limit():
     assert (config.batching.max_batch_size, config.batching.max_wait_ms) == (4, 7.5)
     assert (config.sessions.idle_ttl_s, config.sessions.max_sessions) == (30, 9)
     assert config.sessions.memory_budget_bytes == int(1.5 * 2**20)
+    assert (config.sessions.max_sessions_per_key, config.sessions.active_window_s) == (4, 5)
     assert config.max_request_bytes == 2 * 2**20
     assert _config("--no-grpc").grpc_port is None
 
@@ -54,7 +58,10 @@ def test_environment_variables_set_defaults_and_flags_win(monkeypatch):
     monkeypatch.setenv("TASKANCHOR_HTTP_PORT", "9000")
     monkeypatch.setenv("TASKANCHOR_CHECKPOINT", "/from-env")
     monkeypatch.setenv("TASKANCHOR_MAX_BATCH_SIZE", "3")
+    monkeypatch.setenv("TASKANCHOR_MAX_SESSIONS_PER_KEY", "2")
     config = _config()
+    assert config.sessions.max_sessions_per_key == 2
+    assert _config("--max-sessions-per-key", "5").sessions.max_sessions_per_key == 5
     assert (config.http_port, config.model.checkpoint, config.batching.max_batch_size) == (
         9000,
         "/from-env",
@@ -75,6 +82,8 @@ def test_environment_variables_set_defaults_and_flags_win(monkeypatch):
         ["--threads", "0"],
         ["--session-ttl-s", "0"],
         ["--max-request-mb", "0"],
+        ["--max-sessions-per-key", "0"],
+        ["--session-active-s", "0"],
     ],
 )
 def test_an_invalid_configuration_exits_2_before_serving(argv, capsys):
