@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import reprlib
 from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
@@ -34,6 +35,9 @@ if TYPE_CHECKING:
 REFUSED_KINDS = frozenset("VOc")
 _KIND_NAMES = {"V": "void/structured", "O": "object", "c": "complex"}
 
+# One array-protocol type string ("<f4", "|u1", "<U8", "<M8[ns]"); numpy parses anything else
+# (comma lists, tuples) with Python's own parser, which fails in ways no caller should meet.
+_DTYPE_STRING = re.compile(r"[<>|=]?[A-Za-z]+[0-9]*(\[[A-Za-z0-9]+\])?")
 _NDARRAY = "__ndarray__"
 _NPGENERIC = "__npgeneric__"
 
@@ -70,6 +74,11 @@ def parse_dtype(dtype: object) -> np.dtype:
     """Parse a numpy dtype string from the wire ("<f4", "|u1", ...) and check it is allowed."""
     if not isinstance(dtype, str):
         raise ValueError(f"dtype must be a numpy dtype string such as '<f4', got {preview(dtype)}")
+    if not _DTYPE_STRING.fullmatch(dtype):
+        raise ValueError(
+            f"dtype {preview(dtype)} is not a numpy dtype string of one type such as '<f4': "
+            "structured and sub-array dtypes are not allowed on the wire"
+        )
     try:
         parsed = np.dtype(dtype)
     except TypeError as error:
@@ -234,8 +243,9 @@ def json_loads(data: bytes | str) -> Any:
 def array_from_json(value: object, dtype: np.dtype | type, ndim: int | None = None) -> np.ndarray:
     """A nested list of numbers as an array of `dtype`, without silent conversions.
 
-    Integer dtypes take only integers within the dtype's range (images: 0..255 for uint8); float
-    dtypes take integers and floats; bool takes only booleans. The list must be rectangular and,
+    Integer dtypes take only integers (a float with no fraction, 66.0, is one) within the dtype's
+    range (images: 0..255 for uint8); float dtypes take integers and floats; bool takes only
+    booleans. The list must be rectangular and,
     if `ndim` is given, have that many dimensions. Raises ValueError otherwise.
     """
     target = check_dtype(np.dtype(dtype))
@@ -254,10 +264,13 @@ def array_from_json(value: object, dtype: np.dtype | type, ndim: int | None = No
     allowed = {"b": "b", "u": "iu", "i": "iu", "f": "iuf"}.get(target.kind)
     if allowed is None:
         raise ValueError(f"arrays of dtype {target.str!r} have no JSON form here")
-    if source.dtype.kind not in allowed:
-        raise ValueError(
-            f"expected {target.name} values, got {_json_kind_name(source.dtype)} values"
-        )
+    kind = source.dtype.kind
+    if kind != "b" and target.kind != "b" and _holds_bool(value):
+        kind = "b"  # numpy turns [True, 1.5] into floats silently; a boolean is not a number
+    if kind == "f" and target.kind in "iu" and _whole_numbers(source):
+        kind = "i"  # JSON has one number type: 66.0 is the integer 66
+    if kind not in allowed:
+        raise ValueError(f"expected {target.name} values, got {_json_kind_name(kind)} values")
     if target.kind in "iu":
         info = np.iinfo(target)
         low, high = source.min(), source.max()
@@ -282,6 +295,21 @@ def _beyond_int64(source: np.ndarray, target: np.dtype) -> np.ndarray:
     return np.array(floats, dtype=np.float64).reshape(source.shape)
 
 
+def _holds_bool(value: object) -> bool:
+    pending = [value]
+    while pending:
+        item = pending.pop()
+        if type(item) is bool:
+            return True
+        if isinstance(item, list):
+            pending.extend(item)
+    return False
+
+
+def _whole_numbers(source: np.ndarray) -> bool:
+    return bool(np.isfinite(source).all() and (source == np.trunc(source)).all())
+
+
 def _as_float(value: float) -> float:
     try:
         return float(value)
@@ -289,10 +317,8 @@ def _as_float(value: float) -> float:
         return math.inf if value > 0 else -math.inf
 
 
-def _json_kind_name(dtype: np.dtype) -> str:
-    return {"b": "boolean", "i": "integer", "u": "integer", "f": "float"}.get(
-        dtype.kind, "non-numeric"
-    )
+def _json_kind_name(kind: str) -> str:
+    return {"b": "boolean", "i": "integer", "u": "integer", "f": "float"}.get(kind, "non-numeric")
 
 
 # --- gRPC Tensor -------------------------------------------------------------------------------

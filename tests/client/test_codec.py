@@ -213,6 +213,8 @@ def test_json_refuses_nan():
         ([-1, 3], np.uint8, None, r"must lie in 0\.\.255"),
         ([1.5], np.uint8, None, "expected uint8 values, got float values"),
         ([True], np.float32, None, "expected float32 values, got boolean values"),
+        ([1.5, True], np.float32, None, "expected float32 values, got boolean values"),
+        ([[3, False]], np.uint8, None, "expected uint8 values, got boolean values"),
         (["a"], np.float32, None, "non-numeric"),
         ([2**70], np.int64, None, "must lie in"),
         ([2**70, "a"], np.float32, None, "non-numeric"),
@@ -230,6 +232,7 @@ def test_array_from_json_accepts_ints_as_floats_and_empty_lists():
     assert codec.array_from_json([1, 2], np.float32).dtype == np.float32
     empty = codec.array_from_json([], np.float32, ndim=1)
     assert empty.shape == (0,) and empty.dtype == np.float32
+    assert codec.array_from_json([66.0, 2], np.uint8).tolist() == [66, 2]  # JSON: 66.0 is 66
     # JSON integers have no size limit: beyond int64 they are still numbers.
     big = codec.array_from_json([10**30, 1.5], np.float32)
     np.testing.assert_array_equal(big, np.array([1e30, 1.5], np.float32))
@@ -240,6 +243,9 @@ def test_json_decoding_errors_name_the_problem():
         codec.json_loads("[" * 5000 + "]" * 5000)
     with pytest.raises(ValueError, match="nested deeper"):
         codec.unpackb(b"\x91" * 100_000 + b"\x00")
+    for dtype in ("01,i4", "(2,)i4", "[('a', 'i4')]", "i4, f8"):  # numpy would parse these as code
+        with pytest.raises(ValueError, match="numpy dtype string"):
+            codec.parse_dtype(dtype)
     with pytest.raises(ValueError, match="shape must be a list") as refused:
         codec.array_from_bytes("|u1", "s" * 100_000, b"")
     assert len(str(refused.value)) < 200  # a preview of the value, not all of it
