@@ -13,6 +13,7 @@ import asyncio
 import dataclasses
 import hashlib
 import logging
+import math
 import secrets
 import time
 import weakref
@@ -20,10 +21,18 @@ from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
-from taskanchor.policy import Policy, PolicyInput, PolicyMetadata
+import numpy as np
+
+from taskanchor.policy import Policy, PolicyInput, PolicyMetadata, PolicyOutput
 from taskanchor.serving.auth import Caller
 from taskanchor.serving.batching import BatchingConfig, MicroBatcher
-from taskanchor.serving.errors import BadRequest, NotReady, SessionNotFound, StepConflict
+from taskanchor.serving.errors import (
+    BadRequest,
+    InvalidObservation,
+    NotReady,
+    SessionNotFound,
+    StepConflict,
+)
 from taskanchor.serving.metrics import ServerMetrics
 from taskanchor.serving.sessions import Session, SessionStore, StepReply
 from taskanchor.serving.validation import (
@@ -200,6 +209,11 @@ class PolicyService:
             )
         )
         output = batched.output
+        if not _finite(output):  # never hand a robot NaN actions; the step is not committed
+            raise InvalidObservation(
+                "the model's actions for this observation are not finite; the step was not "
+                "committed: check the observation (the state's scale)"
+            )
         timing_ms = {"decode": timing.decode_ms, "queue": batched.queue_ms, **output.timing_ms}
         timing_ms["infer"] = sum(output.timing_ms.get(stage, 0.0) for stage in _INFER_STAGES)
         timing_ms["total"] = (time.perf_counter() - timing.received_at) * 1000.0
@@ -258,6 +272,11 @@ class PolicyService:
 
     async def _observe_store(self) -> None:
         self.metrics.observe_store(await self._store.stats())
+
+
+def _finite(output: PolicyOutput) -> bool:
+    coordinate = 0.0 if output.coordinate is None else output.coordinate
+    return bool(np.isfinite(output.actions).all()) and math.isfinite(coordinate)
 
 
 def _stored_reply(session: Session, step: int, digest: str) -> StepReply | None:

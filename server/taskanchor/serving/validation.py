@@ -21,6 +21,7 @@ from taskanchor_client.codec import array_from_json, preview
 MAX_INSTRUCTION_CHARS = 1000
 MAX_SESSION_ID_CHARS = 128
 SEED_LIMIT = 2**64  # seeds are proto uint64
+STATE_LIMIT = 1e6  # no robot's state is larger; values near float32's limit overflow the model
 
 
 @dataclass(frozen=True, eq=False)
@@ -106,8 +107,13 @@ def _check_state(state: object, state_dim: int) -> np.ndarray:
     if not np.isfinite(converted).all():
         bad = np.flatnonzero(~np.isfinite(converted)).tolist()
         raise InvalidObservation(
-            f"state has NaN or infinite values (or values beyond float32) at {bad}; "
+            f"state has NaN or infinite values (or values beyond float32) at {preview(bad)}; "
             f"{expected} with finite values"
+        )
+    if np.abs(converted).max(initial=0.0) > STATE_LIMIT:
+        raise InvalidObservation(
+            f"state values must lie within +-{STATE_LIMIT:g} (larger ones overflow the model); "
+            f"got {float(np.abs(converted).max()):g}"
         )
     return converted
 

@@ -135,6 +135,7 @@ OBSERVATION_CASES = {
     "state NaN": (_with_state(np.array([0, np.nan, 0, 0, 0], np.float32)), "NaN"),
     "state inf": (_with_state(np.array([0, 0, 0, 0, np.inf], np.float32)), "infinite"),
     "state beyond float32": (_with_state(np.full(5, 1e39)), "beyond float32"),
+    "state beyond 1e6": (_with_state(np.full(5, -2e6, np.float32)), "within +-1e+06"),
     "state bool": (_with_state(np.ones(5, bool)), "dtype bool"),
     "state 2-D": (_with_state(np.zeros((1, 5), np.float32)), "shape (1, 5)"),
     "state string": (_with_state("fast"), "a str"),

@@ -8,6 +8,7 @@ a session id at INFO."""
 
 from __future__ import annotations
 
+import dataclasses
 import http.client
 import json
 import logging
@@ -316,3 +317,28 @@ def test_refused_requests_log_no_session_id(server, caplog):
             server.stub().GetSession(policy_pb2.GetSessionRequest(session_id=sid))
     lines = [r.getMessage() for r in caplog.records if r.name.startswith("taskanchor")]
     assert len(lines) == 4 and not [line for line in lines if sid in line]
+
+
+class NonFinitePolicy:
+    """The tiny policy, its actions replaced by NaN: what a model may do on an odd input."""
+
+    def __init__(self, policy):
+        self.policy, self.metadata = policy, policy.metadata
+
+    def __getattr__(self, name):
+        return getattr(self.policy, name)
+
+    def act_batch(self, inputs):
+        outputs = self.policy.act_batch(inputs)
+        return [dataclasses.replace(o, actions=np.full_like(o.actions, np.nan)) for o in outputs]
+
+
+def test_non_finite_actions_never_reach_the_client(start_server, tiny_checkpoint):
+    loader = tiny_loader(tiny_checkpoint)
+    with start_server(loader=lambda: NonFinitePolicy(loader())) as live:
+        sid = live.create(live.client, seed=1)
+        error = _error(
+            live.act(live.client, sid, 0, tiny_observation(np.random.default_rng(6))), 422
+        )
+        assert "not finite" in error["message"]
+        assert live.session(live.client, sid)["next_step"] == 0  # not committed

@@ -10,17 +10,15 @@ from __future__ import annotations
 
 from typing import Any
 
-import numpy as np
 from fastapi import FastAPI
 from fastapi.openapi.utils import get_openapi
 from pydantic import BaseModel, Field
 from pydantic.json_schema import models_json_schema
 
 from taskanchor.policy import CameraSpec, PolicyMetadata
-from taskanchor.serving.validation import MAX_INSTRUCTION_CHARS, SEED_LIMIT
+from taskanchor.serving.validation import MAX_INSTRUCTION_CHARS, SEED_LIMIT, STATE_LIMIT
 
 SESSION_ID_PATTERN = "^[0-9a-f]{32}$"  # the ids PolicyService issues (secrets.token_hex(16))
-FLOAT32_MAX = float(np.finfo(np.float32).max)  # a larger state value is refused
 PUBLIC_PATHS = ("/healthz", "/readyz", "/metrics")  # answered without an API key
 
 ARRAYS = (
@@ -142,7 +140,7 @@ def image_schema(camera: CameraSpec) -> dict[str, Any]:
 
 def observation_schema(metadata: PolicyMetadata) -> dict[str, Any]:
     """The observation exactly as `validation.check_observation` accepts it for this model."""
-    value = {"type": "number", "minimum": -FLOAT32_MAX, "maximum": FLOAT32_MAX}
+    value = {"type": "number", "minimum": -STATE_LIMIT, "maximum": STATE_LIMIT}
     images = {
         "type": "object",
         "properties": {camera.name: image_schema(camera) for camera in metadata.cameras},
