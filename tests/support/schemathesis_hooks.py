@@ -1,8 +1,11 @@
 """Schemathesis hooks (SCHEMATHESIS_HOOKS=support.schemathesis_hooks): msgpack request bodies and
-replies, so every operation is also tested in the server's other encoding."""
+replies, so every operation is also tested in the server's other encoding. Each msgpack body
+sent adds a line to the file named by MSGPACK_BODIES_LOG, so a test can tell they were sent."""
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
 from typing import Any
 
 import schemathesis
@@ -10,6 +13,7 @@ import schemathesis
 from taskanchor_client import codec
 
 MSGPACK_INTS = range(-(2**63), 2**64)  # what msgpack can carry as an integer
+BODIES_LOG = "MSGPACK_BODIES_LOG"
 
 
 def _packable(value: Any) -> Any:
@@ -24,8 +28,10 @@ def _packable(value: Any) -> Any:
 
 
 @schemathesis.serializer("application/msgpack")
-def msgpack_body(ctx: schemathesis.SerializationContext, value: Any) -> dict[str, Any]:
-    return {"data": codec.packb(_packable(value))}
+def msgpack_body(ctx: schemathesis.SerializationContext, value: Any) -> bytes:
+    with Path(os.environ[BODIES_LOG]).open("a") as log:
+        log.write("msgpack\n")
+    return codec.packb(_packable(value))
 
 
 @schemathesis.deserializer("application/msgpack")
