@@ -113,7 +113,7 @@ def _check_state(state: object, state_dim: int) -> np.ndarray:
     if np.abs(converted).max(initial=0.0) > STATE_LIMIT:
         raise InvalidObservation(
             f"state values must lie within +-{STATE_LIMIT:g} (larger ones overflow the model); "
-            f"got {float(np.abs(converted).max()):g}"
+            f"got {float(np.abs(converted).max()):g}; {expected}"
         )
     return converted
 
