@@ -12,6 +12,7 @@ from __future__ import annotations
 import asyncio
 import dataclasses
 import logging
+import math
 import secrets
 import time
 import weakref
@@ -19,12 +20,14 @@ from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
-from taskanchor.policy import Policy, PolicyInput, PolicyMetadata, step_noise_seed
+import numpy as np
+
+from taskanchor.policy import Policy, PolicyInput, PolicyMetadata, PolicyOutput, step_noise_seed
 from taskanchor.serving.auth import Caller
 from taskanchor.serving.batching import BatchingConfig, MicroBatcher
 from taskanchor.serving.errors import (
     BadRequest,
-    Forbidden,
+    InvalidObservation,
     NotReady,
     SessionNotFound,
     StepConflict,
@@ -129,12 +132,10 @@ class PolicyService:
             memory=memory,
             memory_nbytes=policy.memory_nbytes(memory),
         )
-        stored = await self._store.add(session)
-        await self._observe_store()
-        if stored is None:
-            raise SessionNotFound(
-                session.session_id, "was evicted at once: one session exceeds the memory budget"
-            )
+        try:
+            stored = await self._store.add(session)
+        finally:
+            await self._observe_store()  # a refused add may have evicted nothing or expired some
         self.metrics.sessions_created.inc()
         return stored
 
@@ -176,6 +177,9 @@ class PolicyService:
             if stored is not None:
                 self.metrics.sessions_used.labels("replayed").inc()
                 return stored
+            # The budget is checked before the forward, so a refused step costs nothing.
+            predicted = session.memory_nbytes + session.step_growth_nbytes
+            await self._store.prepare_step(session_id, predicted)
             return await self._compute(policy, session, step, checked, timing)
 
     async def _compute(
@@ -197,6 +201,11 @@ class PolicyService:
             )
         )
         output = batched.output
+        if not _finite(output):  # never hand a robot NaN actions; the step is not committed
+            raise InvalidObservation(
+                "the model's actions for this observation are not finite; the step was not "
+                "committed: check the observation (the state's scale)"
+            )
         timing_ms = {"decode": timing.decode_ms, "queue": batched.queue_ms, **output.timing_ms}
         timing_ms["infer"] = sum(output.timing_ms.get(stage, 0.0) for stage in _INFER_STAGES)
         timing_ms["total"] = (time.perf_counter() - timing.received_at) * 1000.0
@@ -210,11 +219,13 @@ class PolicyService:
             memory_frames=output.memory_frames,
             timing_ms=timing_ms,
         )
+        nbytes = policy.memory_nbytes(output.memory)
         committed = await self._store.replace(
             dataclasses.replace(
                 session,
                 memory=output.memory,
-                memory_nbytes=policy.memory_nbytes(output.memory),
+                memory_nbytes=nbytes,
+                step_growth_nbytes=nbytes - session.memory_nbytes,
                 memory_frames=output.memory_frames,
                 next_step=step + 1,
                 last_coordinate=output.coordinate,
@@ -223,8 +234,8 @@ class PolicyService:
             )
         )
         await self._observe_store()
-        if committed is None:
-            raise SessionNotFound(session.session_id, "was closed or evicted while this step ran")
+        if committed is None:  # closed by its client while this step ran
+            raise SessionNotFound()
         self.metrics.sessions_used.labels("computed").inc()
         self.metrics.observe_stages(timing_ms)
         return reply
@@ -238,12 +249,9 @@ class PolicyService:
 
     async def _owned(self, session_id: str, caller: Caller) -> Session:
         session = await self._store.get(session_id)
-        if session is None:
-            raise SessionNotFound(session_id)
-        if session.owner != caller:
-            raise Forbidden(
-                f"session {session_id!r} belongs to another API key: use the key that created it"
-            )
+        # Another key's session is answered as an unknown one: no reply tells that it exists.
+        if session is None or session.owner != caller:
+            raise SessionNotFound()
         return session
 
     def _lock(self, session_id: str) -> asyncio.Lock:
@@ -256,6 +264,11 @@ class PolicyService:
 
     async def _observe_store(self) -> None:
         self.metrics.observe_store(await self._store.stats())
+
+
+def _finite(output: PolicyOutput) -> bool:
+    coordinate = 0.0 if output.coordinate is None else output.coordinate
+    return bool(np.isfinite(output.actions).all()) and math.isfinite(coordinate)
 
 
 def _stored_reply(session: Session, step: int, digest: str) -> StepReply | None:

@@ -135,6 +135,7 @@ OBSERVATION_CASES = {
     "state NaN": (_with_state(np.array([0, np.nan, 0, 0, 0], np.float32)), "NaN"),
     "state inf": (_with_state(np.array([0, 0, 0, 0, np.inf], np.float32)), "infinite"),
     "state beyond float32": (_with_state(np.full(5, 1e39)), "beyond float32"),
+    "state beyond 1e6": (_with_state(np.full(5, -2e6, np.float32)), "within +-1e+06"),
     "state bool": (_with_state(np.ones(5, bool)), "dtype bool"),
     "state 2-D": (_with_state(np.zeros((1, 5), np.float32)), "shape (1, 5)"),
     "state string": (_with_state("fast"), "a str"),
@@ -291,7 +292,15 @@ def test_bad_encoding(server, victim, episode, fresh_step1, case):
 
 # ---- the other fields of the act bodies -------------------------------------------------------
 
-STEP_CASES = {"missing": None, "negative": -1, "string": "1", "bool": True, "float": 1.0}
+STEP_CASES = {
+    "missing": None,
+    "negative": -1,
+    "string": "1",
+    "bool": True,
+    "fraction": 1.5,
+    "infinite": float("inf"),
+    "NaN": float("nan"),
+}
 
 
 @pytest.mark.parametrize("case", sorted(STEP_CASES))
