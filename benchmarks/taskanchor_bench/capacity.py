@@ -53,6 +53,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--burn-in-s", type=float, default=3.0, help="unmeasured per level")
     parser.add_argument("--workers", type=int, default=2, help="client processes")
     parser.add_argument("--threads", type=int, default=1, help="the server's torch threads")
+    parser.add_argument("--device", default="cpu", help="the server's torch device")
     parser.add_argument("--max-batch-size", type=int, default=16)
     parser.add_argument("--name", default="capacity", help="OUT/NAME.md, .json and .png")
     parser.set_defaults(func=run)
@@ -207,7 +208,7 @@ def _metadata(settings: PolicyServerSettings) -> Iterator[Any]:
 
 
 def run(args: argparse.Namespace) -> int:
-    settings = PolicyServerSettings("cpu", args.threads, max_batch_size=args.max_batch_size)
+    settings = PolicyServerSettings(args.device, args.threads, max_batch_size=args.max_batch_size)
     with _metadata(settings) as metadata:
         protocol = ExecutionProtocol.from_metadata(metadata)
     period_s = protocol.replanning / args.rate_hz
@@ -215,7 +216,7 @@ def run(args: argparse.Namespace) -> int:
     report = {
         "command": args.command_line,
         "date": now_utc(),
-        "machine": machine("cpu", args.threads),
+        "machine": machine(args.device, args.threads),
         "git": git_state(),
         "server": settings.command_line(),
         "policy": metadata.model_name,

@@ -13,6 +13,7 @@ from collections.abc import Sequence
 from taskanchor_bench import (
     capacity,
     first_reach,
+    gpu,
     intervention,
     open_loop,
     precision,
@@ -30,6 +31,7 @@ COMMANDS = (
     first_reach,
     train_profile,
     precision,
+    gpu,
 )
 # name -> (module with `main(argv)`, help); their modules parse their own arguments.
 DELEGATED = {
