@@ -4,10 +4,9 @@ The probability path is the rectified flow: with noise e ~ N(0, I) and tau ~ U(0
 x_tau = (1 - tau) e + tau a, whose velocity is a - e. Sampling integrates
 dx/dtau = v(x, tau) from x_0 = e with `flow_steps` Euler steps.
 
-The network can be read two ways (`flow_target`): as the velocity itself ("velocity", pi0's
-choice), or as the clean chunk a^ ("sample"), from which v = (a^ - x_tau) / (1 - tau). Both
-define the same flow; "sample" regresses one fixed target at every tau and learns markedly
-faster from a few demonstrations on a CPU budget, so the small VLA uses it.
+The network predicts the clean chunk a^, from which v = (a^ - x_tau) / (1 - tau): the same flow
+as pi0's velocity target, but one fixed regression target at every tau, which learned faster
+from a few demonstrations on a CPU budget (docs/experiments.md).
 
 Each call integrates one noise draw per sample, as pi0.5 does.
 
@@ -61,9 +60,7 @@ class FlowMatchingHead(nn.Module):
         return self.visual_skip(per_view[:, :, 0].flatten(1))  # token 0 of a view: its global one
 
     def velocity(self, output: torch.Tensor, x: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
-        """The velocity at x_tau (B, H, A) from the network's output there."""
-        if self.config.flow_target == "velocity":
-            return output
+        """The velocity at x_tau (B, H, A) from the network's clean-chunk output there."""
         return (output - x) / (1 - tau)[:, None, None]
 
     def network(
@@ -74,7 +71,7 @@ class FlowMatchingHead(nn.Module):
         context_mask: torch.Tensor,
         condition: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """The network: the velocity or the clean chunk, per `flow_target`."""
+        """The network: the clean chunk a^ (B, H, A) from x_tau."""
         t = self.time_mlp(time_embedding(tau, self.position.shape[-1]))[:, None]
         h = self.action_proj(x) + self.position + t
         if condition is not None:
@@ -119,8 +116,7 @@ class FlowMatchingHead(nn.Module):
         a paired comparison of two contexts needs the same draws under both."""
         x = (1 - tau[:, None, None]) * noise + tau[:, None, None] * actions
         output = self.network(x, tau, context, context_mask, condition)
-        target = actions if self.config.flow_target == "sample" else actions - noise
-        return (output - target).pow(2).flatten(1).mean(dim=1)
+        return (output - actions).pow(2).flatten(1).mean(dim=1)
 
     def sample(
         self,

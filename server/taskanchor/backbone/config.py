@@ -32,7 +32,6 @@ class BackboneConfig:
     max_text_len: int = 128  # prompt tokens (unknown words are spelled out byte by byte)
     vocabulary: tuple[str, ...] = ()  # words of the tokenizer beyond tags and digits
     flow_steps: int = 10  # Euler steps of the flow-matching sampler
-    flow_target: str = "sample"  # what the head's network outputs: "sample" (a^) or "velocity"
     visual_skip: bool = False  # the head's queries also read each view's global token directly
     dropout: float = 0.0
 
@@ -51,7 +50,6 @@ class BackboneConfig:
             self.state_dim >= 1 and self.action_dim >= 1, "state_dim and action_dim must be >= 1"
         )
         _require(0.0 <= self.dropout < 1.0, "dropout must be in [0, 1)")
-        _require(self.flow_target in ("sample", "velocity"), "flow_target: sample or velocity")
 
     @property
     def reduction(self) -> int:
@@ -72,13 +70,17 @@ class BackboneConfig:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> BackboneConfig:
         fields = dict(data)
-        # A retired experiment (docs/experiments.md): older checkpoints record it, switched off.
-        if fields.pop("flow_ensemble", 1) != 1:
-            raise ValueError("flow_ensemble is retired (docs/experiments.md): only 1 can load")
+        # Retired experiments (docs/experiments.md): older checkpoints record them, switched off.
+        for name, off in RETIRED.items():
+            if fields.pop(name, off) != off:
+                raise ValueError(f"{name} is retired (docs/experiments.md): only {off!r} loads")
         fields["cameras"] = tuple(fields["cameras"])
         fields["channels"] = tuple(fields["channels"])
         fields["vocabulary"] = tuple(fields["vocabulary"])
         return cls(**fields)
+
+
+RETIRED = {"flow_ensemble": 1, "flow_target": "sample"}
 
 
 def _require(condition: bool, message: str) -> None:

@@ -3,44 +3,43 @@ import torch
 
 from taskanchor.backbone import BackboneConfig
 from taskanchor.backbone.action_head import FlowMatchingHead
+from taskanchor.backbone.config import RETIRED
 
 
-@pytest.mark.parametrize("target", ["sample", "velocity"])
-def test_an_exact_network_integrates_from_noise_to_the_chunk(target):
+def test_an_exact_network_integrates_from_noise_to_the_chunk():
     """With the network's output exact for a fixed chunk a, the Euler sampler lands on a."""
     torch.manual_seed(0)
-    head = FlowMatchingHead(BackboneConfig(flow_target=target, flow_steps=7))
+    head = FlowMatchingHead(BackboneConfig(flow_steps=7))
     chunk, noise = torch.randn(3, 20, 5), torch.randn(3, 20, 5)
-    if target == "sample":
-        head.network = lambda x, tau, c, m, cond: chunk
-    else:
-        head.network = lambda x, tau, c, m, cond: chunk - noise  # the rectified flow's velocity
+    head.network = lambda x, tau, c, m, cond: chunk
     out = head.sample(
         noise, context=torch.zeros(3, 1, 128), context_mask=torch.ones(3, 1, dtype=bool)
     )
     torch.testing.assert_close(out, chunk, atol=1e-5, rtol=1e-5)
 
 
-def test_the_loss_regresses_the_configured_target():
+def test_the_loss_regresses_the_clean_chunk():
     torch.manual_seed(1)
     chunk = torch.randn(4, 20, 5)
     context, mask = torch.zeros(4, 1, 128), torch.ones(4, 1, dtype=bool)
-    head = FlowMatchingHead(BackboneConfig(flow_target="sample"))
+    head = FlowMatchingHead(BackboneConfig())
     head.network = lambda x, tau, c, m, cond: chunk
     assert head.loss(chunk, context, mask) == 0
-    head = FlowMatchingHead(BackboneConfig(flow_target="velocity"))
-    head.network = lambda x, tau, c, m, cond: chunk
-    assert head.loss(chunk, context, mask) > 0.5  # the velocity target is a - e, not a
+    head.network = lambda x, tau, c, m, cond: chunk + 1
+    assert head.loss(chunk, context, mask) == 1
 
 
-def test_unknown_flow_targets_are_refused():
-    with pytest.raises(ValueError, match="flow_target"):
-        BackboneConfig(flow_target="epsilon")
+@pytest.mark.parametrize(("field", "value"), [("flow_target", "velocity"), ("flow_ensemble", 8)])
+def test_a_checkpoint_of_a_retired_experiment_is_refused(field, value):
+    data = {**BackboneConfig().to_dict(), field: value}
+    with pytest.raises(ValueError, match=f"{field} is retired"):
+        BackboneConfig.from_dict(data)
+    assert BackboneConfig.from_dict({**data, field: RETIRED[field]}) == BackboneConfig()
 
 
 def test_more_flow_samples_lower_the_variance_of_the_loss():
     torch.manual_seed(2)
-    head = FlowMatchingHead(BackboneConfig(flow_target="velocity"))
+    head = FlowMatchingHead(BackboneConfig())
     chunk = torch.randn(4, 20, 5)
     context, mask = torch.randn(4, 3, 128), torch.ones(4, 3, dtype=bool)
 
