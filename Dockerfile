@@ -40,7 +40,7 @@ COPY constraints.txt ./
 RUN python -m pip install --constraint constraints.txt --index-url "${TORCH_INDEX_URL}" torch
 COPY client ./client
 COPY server ./server
-RUN python -m pip install --constraint constraints.txt "./client[grpc]" ./server
+RUN python -m pip install --constraint constraints.txt "./client[grpc]" "./server[redis]"
 
 USER 10001:10001
 ENV TASKANCHOR_HOST=0.0.0.0 \

@@ -1,13 +1,17 @@
 #!/usr/bin/env bash
-# System libraries the tests need: Mesa's EGL for MuJoCo's offscreen rendering on the CPU.
+# System packages the tests need: Mesa's EGL for MuJoCo's offscreen rendering on the CPU, and
+# redis-server and HAProxy for the replicated deployment's tests (docs/scaling.md).
 set -euo pipefail
-if ldconfig -p | grep -q 'libEGL_mesa.so.0'; then
+missing=()
+ldconfig -p | grep -q 'libEGL_mesa.so.0' || missing+=(libegl1 libegl-mesa0 libgl1-mesa-dri)
+command -v redis-server >/dev/null || missing+=(redis-server)
+command -v haproxy >/dev/null || missing+=(haproxy)
+if [ "${#missing[@]}" -eq 0 ]; then
     exit 0
 fi
 if [ "$(id -u)" -ne 0 ]; then
-    echo "Mesa EGL is missing: run 'sudo apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri'" >&2
+    echo "missing system packages: run 'sudo apt-get install ${missing[*]}'" >&2
     exit 1
 fi
 apt-get update -qq
-DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends \
-    libegl1 libegl-mesa0 libgl1-mesa-dri
+DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends "${missing[@]}"

@@ -55,6 +55,21 @@ class MemoryBank:
     def append(self, frame: torch.Tensor) -> MemoryBank:
         return MemoryBank((*self.frames, frame.detach()))
 
+    def to_bytes(self) -> bytes:
+        """A safetensors blob (no pickle): the frames stacked, their count in the metadata."""
+        meta = {"format": str(MEMORY_FORMAT_VERSION), "frames": str(self.num_frames)}
+        tensors = {"frames": torch.stack(self.frames).contiguous().cpu()} if self.frames else {}
+        return save_safetensors(tensors, metadata=meta)
+
+    @classmethod
+    def from_bytes(cls, blob: bytes, device=None) -> MemoryBank:
+        meta = _checked_metadata(blob)
+        tensors = load_safetensors(blob)
+        frames = tuple(tensors["frames"].to(device)) if "frames" in tensors else ()
+        if len(frames) != int(meta["frames"]):
+            raise ValueError(f"memory blob holds {len(frames)} frames, says {meta['frames']}")
+        return cls(frames)
+
 
 @dataclass(frozen=True)
 class RunningSums:
@@ -97,9 +112,7 @@ class RunningSums:
 
     @classmethod
     def from_bytes(cls, blob: bytes, device=None) -> RunningSums:
-        meta = _safetensors_metadata(blob)
-        if meta.get("format") != str(MEMORY_FORMAT_VERSION):
-            raise ValueError(f"unsupported memory format {meta.get('format')!r}")
+        meta = _checked_metadata(blob)
         tensors = load_safetensors(blob)
         return cls(
             tensors["s1"].to(device),
@@ -153,6 +166,13 @@ class SumsBatch:
         s2 = torch.stack([m.s2 for m in memories])
         count = torch.tensor([m.tokens for m in memories], device=s1.device)
         return cls(s1, s2, count)
+
+
+def _checked_metadata(blob: bytes) -> dict[str, str]:
+    meta = _safetensors_metadata(blob)
+    if meta.get("format") != str(MEMORY_FORMAT_VERSION):
+        raise ValueError(f"unsupported memory format {meta.get('format')!r}")
+    return meta
 
 
 def _safetensors_metadata(blob: bytes) -> dict[str, str]:

@@ -182,6 +182,14 @@ class TaskAnchorAdapter(nn.Module):
     ) -> tuple[AdapterOutput, list[Memory]]:
         """One replanning step for B sessions: adapt X_t with the memory of frames < t, then
         append Phi(X_t). All memories must be of one kind (all banks or all running sums)."""
+        out, updated, _ = self.step_with_frames(X, memories)
+        return out, updated
+
+    def step_with_frames(
+        self, X: torch.Tensor, memories: Sequence[Memory]
+    ) -> tuple[AdapterOutput, list[Memory], torch.Tensor]:
+        """`step`, also returning the frames Phi(X_t) it appended (B, S, d_b): what a session
+        store outside the process logs instead of the whole memory."""
         frames = self.compress(X)  # (B, S, d_b)
         if all(isinstance(m, RunningSums) for m in memories):
             out = self.forward_from_sums(X, SumsBatch.stack(memories))
@@ -190,14 +198,29 @@ class TaskAnchorAdapter(nn.Module):
             updated = [
                 m.add(new.s1[i], new.s2[i], int(new.count[i])) for i, m in enumerate(memories)
             ]
-            return out, updated
+            return out, updated, frames
         if all(isinstance(m, MemoryBank) for m in memories):
             history = HistoryBatch.from_banks(
                 memories, self.config.tokens_per_frame, self.config.d_b, X
             )
             out = self.forward(X, history)
-            return out, [m.append(frames[i]) for i, m in enumerate(memories)]
+            return out, [m.append(frames[i]) for i, m in enumerate(memories)], frames
         raise TypeError("memories must be all MemoryBank or all RunningSums")
+
+    def fold(self, memory: Memory, frames: torch.Tensor) -> Memory:
+        """The memory after appending `frames` (F, S, d_b) in order, as F calls of `step` append
+        them: how a replica that picks a session up rebuilds its memory from the logged frames."""
+        if isinstance(memory, MemoryBank):
+            for frame in frames:
+                memory = memory.append(frame)
+            return memory
+        if len(frames) == 0:
+            return memory
+        index = torch.arange(memory.frames, memory.frames + len(frames), device=frames.device)
+        new = self.frame_sums(frames, index)
+        for i in range(len(frames)):
+            memory = memory.add(new.s1[i], new.s2[i], int(new.count[i]))
+        return memory
 
 
 def _before(per_frame: torch.Tensor, query: torch.Tensor) -> torch.Tensor:

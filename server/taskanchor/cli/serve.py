@@ -77,6 +77,19 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     _option(parser, "--max-request-mb", 16.0, "largest request body or message", type=float)
     _option(
         parser,
+        "--session-store",
+        "memory",
+        "where sessions live: memory (this process) or redis://HOST:PORT/DB (shared by replicas)",
+    )
+    _option(
+        parser,
+        "--snapshot-every",
+        32,
+        "with Redis: write a session's whole memory every this many steps, its new frame else",
+        type=int,
+    )
+    _option(
+        parser,
         "--memory-path",
         "serving",
         "adapter memory: constant-size running sums, or the paper's full memory bank",
@@ -108,6 +121,8 @@ def config_from_args(args: argparse.Namespace) -> ServerConfig:
             max_sessions=args.max_sessions,
             memory_budget_bytes=int(args.memory_budget_mb * MB),
         ),
+        session_store=args.session_store,
+        snapshot_every=args.snapshot_every,
     )
 
 

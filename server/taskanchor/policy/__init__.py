@@ -10,6 +10,7 @@ from taskanchor.policy.checkpoint import (
 )
 from taskanchor.policy.interface import (
     CameraSpec,
+    MemoryCodec,
     Policy,
     PolicyInput,
     PolicyMetadata,
@@ -21,6 +22,7 @@ from taskanchor.policy.vla_policy import VLAPolicy
 __all__ = [
     "CameraSpec",
     "CheckpointError",
+    "MemoryCodec",
     "Policy",
     "PolicyInput",
     "PolicyMetadata",

@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -60,6 +60,7 @@ class PolicyOutput:
     memory: Any  # the memory with this call's frame appended
     memory_frames: int
     timing_ms: dict[str, float] = field(default_factory=dict)  # encode, adapter, action_head
+    frame: bytes | None = None  # the frame this call appended, as `MemoryCodec` reads it
 
 
 class Policy(Protocol):
@@ -81,4 +82,19 @@ class Policy(Protocol):
 
     def warmup(self) -> None:
         """Run a forward on dummy inputs so the first real call is not the slow one."""
+        ...
+
+
+@runtime_checkable
+class MemoryCodec(Protocol):
+    """What a session store outside the process needs of a policy's memory: a snapshot as bytes,
+    and the memory rebuilt from a snapshot plus the frames (`PolicyOutput.frame`) logged since.
+    Bytes only (safetensors, raw float32), never pickle: they come back from the network."""
+
+    def memory_to_bytes(self, memory: Any) -> bytes: ...
+
+    def memory_from_bytes(self, blob: bytes) -> Any: ...
+
+    def fold_frames(self, memory: Any, frames: Sequence[bytes]) -> Any:
+        """`memory` with `frames` appended in order, equal to the memory the steps returned."""
         ...

@@ -33,6 +33,7 @@ class AdapterStep:
     X: torch.Tensor  # (B, T, d_b) what the fusion module sees
     coordinates: list[float] | None  # the adapter's p_t; None without an adapter
     memories: list[Any]
+    frames: torch.Tensor | None = None  # (B, S, d_b) the frames appended; None without an adapter
 
 
 class VLAPolicy(nn.Module):
@@ -110,9 +111,27 @@ class VLAPolicy(nn.Module):
                 memory=step.memories[i],
                 memory_frames=0 if step.memories[i] is None else step.memories[i].num_frames,
                 timing_ms=dict(timing),
+                frame=None if step.frames is None else _frame_bytes(step.frames[i]),
             )
             for i in range(len(inputs))
         ]
+
+    def memory_to_bytes(self, memory: Memory | None) -> bytes:
+        return b"" if memory is None else memory.to_bytes()
+
+    def memory_from_bytes(self, blob: bytes) -> Memory | None:
+        if self.adapter is None:
+            return None
+        kind = RunningSums if self.memory_path == "serving" else MemoryBank
+        return kind.from_bytes(blob, device=self.device)
+
+    @torch.inference_mode()
+    def fold_frames(self, memory: Memory | None, frames: Sequence[bytes]) -> Memory | None:
+        if self.adapter is None or not frames:
+            return memory
+        shape = (self.adapter.config.tokens_per_frame, self.adapter.config.d_b)
+        tensors = torch.stack([_frame_tensor(blob, shape) for blob in frames])
+        return self.adapter.fold(memory, tensors.to(self.device, self.adapter.P_in.weight.dtype))
 
     def check_instruction(self, instruction: str) -> None:
         """Raise ValueError if the instruction cannot be read by the model (e.g. too long)."""
@@ -136,9 +155,10 @@ class VLAPolicy(nn.Module):
     def adapter_step(self, X: torch.Tensor, memories: Sequence[Any]) -> AdapterStep:
         if self.adapter is None:
             return AdapterStep(X=X, coordinates=None, memories=list(memories))
-        out, updated = self.adapter.step(X, memories)
+        out, updated, frames = self.adapter.step_with_frames(X, memories)
         X_fused = out.X_tilde if self.variant.uses_residual else X
-        return AdapterStep(X=X_fused, coordinates=out.p.float().cpu().tolist(), memories=updated)
+        coordinates = out.p.float().cpu().tolist()
+        return AdapterStep(X=X_fused, coordinates=coordinates, memories=updated, frames=frames)
 
     @staticmethod
     def prompts(instructions: Sequence[str], coordinates: Sequence[float] | None) -> list[str]:
@@ -161,6 +181,17 @@ class VLAPolicy(nn.Module):
         shape = (config.flow_ensemble, config.horizon, config.action_dim)
         noise = [torch.randn(shape, generator=torch.Generator().manual_seed(s)) for s in seeds]
         return torch.stack(noise).to(self.device)
+
+
+def _frame_bytes(frame: torch.Tensor) -> bytes:
+    """A frame (S, d_b) as raw little-endian float32: exact for float32 and narrower weights."""
+    return frame.detach().to(torch.float32).cpu().numpy().astype("<f4").tobytes()
+
+
+def _frame_tensor(blob: bytes, shape: tuple[int, int]) -> torch.Tensor:
+    if len(blob) != 4 * shape[0] * shape[1]:
+        raise ValueError(f"a memory frame must be {4 * shape[0] * shape[1]} bytes, got {len(blob)}")
+    return torch.from_numpy(np.frombuffer(blob, dtype="<f4").reshape(shape).copy())
 
 
 class _Clock:

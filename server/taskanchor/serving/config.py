@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from urllib.parse import urlsplit
 
 from taskanchor.policy.vla_policy import MEMORY_PATHS
 from taskanchor.serving.batching import BatchingConfig
@@ -30,9 +31,25 @@ class ModelConfig:
             raise ValueError(f"threads must be >= 1, got {self.threads}")
 
 
+def check_session_store(store: str) -> None:
+    """`memory` (this process) or `redis://HOST[:PORT][/DB]`; a ValueError saying which part
+    is wrong otherwise."""
+    if store == "memory":
+        return
+    url = urlsplit(store)
+    if url.scheme != "redis" or not url.hostname:
+        raise ValueError(f"session_store must be 'memory' or redis://HOST:PORT/DB, got {store!r}")
+    url.port  # noqa: B018  (raises ValueError for a port that is not a number in 0..65535)
+    db = url.path.lstrip("/") or "0"
+    if not db.isdigit():
+        raise ValueError(f"the Redis database of {store!r} must be a number, got {db!r}")
+
+
 @dataclass(frozen=True)
 class ServerConfig:
-    """grpc_port None: no gRPC server. Port 0: any free port (the tests use it)."""
+    """grpc_port None: no gRPC server. Port 0: any free port (the tests use it).
+    session_store: "memory", or redis://HOST:PORT/DB shared by replicas, which write a session's
+    whole memory every `snapshot_every` steps and only the step's new frame in between."""
 
     host: str = "0.0.0.0"
     http_port: int = 8000
@@ -42,8 +59,13 @@ class ServerConfig:
     model: ModelConfig = field(default_factory=ModelConfig)
     batching: BatchingConfig = field(default_factory=BatchingConfig)
     sessions: SessionLimits = field(default_factory=SessionLimits)
+    session_store: str = "memory"
+    snapshot_every: int = 32
 
     def __post_init__(self) -> None:
+        check_session_store(self.session_store)
+        if self.snapshot_every < 1:
+            raise ValueError(f"snapshot_every must be >= 1, got {self.snapshot_every}")
         for name in ("http_port", "grpc_port"):
             port = getattr(self, name)
             if port is not None and not 0 <= port <= 65535:

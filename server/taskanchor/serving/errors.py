@@ -77,3 +77,13 @@ class NotReady(ServiceError):
 
     def __init__(self) -> None:
         super().__init__("the model is still loading; retry once GET /readyz answers 200")
+
+
+class StoreUnavailable(ServiceError):
+    code, http_status, grpc_status = "store_unavailable", 503, "UNAVAILABLE"
+
+    def __init__(self, store: str, why: str) -> None:
+        super().__init__(
+            f"the session store {store} cannot be reached ({why}); nothing of this call was "
+            "stored: retry the same call once GET /readyz answers 200"
+        )

@@ -6,7 +6,7 @@ from __future__ import annotations
 from prometheus_client import CONTENT_TYPE_LATEST as CONTENT_TYPE
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest
 
-from taskanchor.serving.sessions import EvictionReason, Session, StoreStats
+from taskanchor.serving.sessions import EvictionReason, StoreStats
 
 # Stages of an act call, in the order they happen; the names of `timing_ms` in the reply, plus
 # encode_reply (measured after the reply was built, so only here).
@@ -83,7 +83,7 @@ class ServerMetrics:
     def observe_batch(self, size: int) -> None:
         self.batch_size.observe(size)
 
-    def observe_eviction(self, session: Session, reason: EvictionReason) -> None:
+    def observe_eviction(self, session_id: str, reason: EvictionReason) -> None:
         self.sessions_evicted.labels(reason.value).inc()
 
     def observe_store(self, stats: StoreStats) -> None:

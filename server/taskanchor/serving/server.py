@@ -21,9 +21,10 @@ import uvicorn
 from taskanchor.policy import Policy, load_policy
 from taskanchor.serving.auth import ApiKeys
 from taskanchor.serving.config import ModelConfig, ServerConfig
+from taskanchor.serving.errors import StoreUnavailable
 from taskanchor.serving.metrics import ServerMetrics
 from taskanchor.serving.service import PolicyLoader, PolicyService
-from taskanchor.serving.sessions import InMemorySessionStore
+from taskanchor.serving.sessions import EvictionListener, InMemorySessionStore, SessionStore
 from taskanchor.serving.transports.grpc import GrpcFrontend
 from taskanchor.serving.transports.http import HttpFrontend
 from taskanchor.serving.transports.websocket import PATH as OPENPI_PATH
@@ -46,6 +47,22 @@ def checkpoint_loader(model: ModelConfig) -> PolicyLoader:
     return load
 
 
+def session_store(config: ServerConfig, on_evict: EvictionListener) -> SessionStore:
+    """The store `config.session_store` names; Redis needs the `taskanchor[redis]` extra."""
+    if config.session_store == "memory":
+        return InMemorySessionStore(config.sessions, on_evict=on_evict)
+    try:
+        from taskanchor.serving.redis_store import RedisSessionStore
+    except ImportError as error:
+        raise OSError(
+            f"--session-store {config.session_store} needs the Redis client: "
+            "pip install 'taskanchor[redis]'"
+        ) from error
+    return RedisSessionStore(
+        config.session_store, config.sessions, config.snapshot_every, on_evict=on_evict
+    )
+
+
 class _Uvicorn(uvicorn.Server):
     """uvicorn without its own signal handlers: `serve` handles signals for both servers."""
 
@@ -58,7 +75,7 @@ class PolicyServer:
     def __init__(self, config: ServerConfig, loader: PolicyLoader, api_keys: ApiKeys) -> None:
         self.config = config
         self.metrics = ServerMetrics()
-        self.store = InMemorySessionStore(config.sessions, on_evict=self.metrics.observe_eviction)
+        self.store = session_store(config, self.metrics.observe_eviction)
         self.service = PolicyService(loader, self.store, config.batching, self.metrics)
         app = HttpFrontend(self.service, api_keys, config.max_request_bytes).build_app()
         app.add_api_websocket_route(OPENPI_PATH, OpenpiWebSocket(self.service, api_keys))
@@ -134,6 +151,7 @@ class PolicyServer:
             task.cancel()
         await asyncio.gather(*background, return_exceptions=True)
         await self.service.close()
+        await self.store.close()
 
     async def _load(self) -> None:
         await self.service.load()
@@ -143,7 +161,11 @@ class PolicyServer:
     async def _sweep(self) -> None:
         while True:
             await asyncio.sleep(self.config.sweep_interval_s)
-            expired = await self.service.expire_idle_sessions()
+            try:
+                expired = await self.service.expire_idle_sessions()
+            except StoreUnavailable as error:  # the next sweep tries again
+                log.warning("idle sweep skipped: %s", error.message)
+                continue
             if expired:
                 log.info("evicted %d idle sessions", expired)
 

@@ -31,7 +31,7 @@ from taskanchor.serving.errors import (
     StepConflict,
 )
 from taskanchor.serving.metrics import ServerMetrics
-from taskanchor.serving.sessions import Session, SessionStore, StepReply
+from taskanchor.serving.sessions import Session, SessionStore, StaleStep, StepReply
 from taskanchor.serving.validation import (
     CheckedObservation,
     check_instruction,
@@ -86,6 +86,7 @@ class PolicyService:
         started = time.perf_counter()
         policy = await loop.run_in_executor(self._executor, self._loader)
         await loop.run_in_executor(self._executor, policy.warmup)
+        await self._store.bind(policy)
         self._batcher = MicroBatcher(
             policy.act_batch, self._batching, self._executor, self.metrics.observe_batch
         )
@@ -112,6 +113,11 @@ class PolicyService:
     @property
     def ready(self) -> bool:
         return self._policy is not None
+
+    async def check_ready(self) -> None:
+        """Raise `NotReady` while the model loads, `StoreUnavailable` while the store is away."""
+        self._require_policy()
+        await self._store.check()
 
     @property
     def metadata(self) -> PolicyMetadata:
@@ -218,18 +224,29 @@ class PolicyService:
             memory_frames=output.memory_frames,
             timing_ms=timing_ms,
         )
-        committed = await self._store.replace(
-            dataclasses.replace(
-                session,
-                memory=output.memory,
-                memory_nbytes=policy.memory_nbytes(output.memory),
-                memory_frames=output.memory_frames,
-                next_step=step + 1,
-                last_coordinate=output.coordinate,
-                last_reply=reply,
-                last_observation_digest=observation.digest,
-            )
+        record = dataclasses.replace(
+            session,
+            memory=output.memory,
+            memory_nbytes=policy.memory_nbytes(output.memory),
+            memory_frames=output.memory_frames,
+            next_step=step + 1,
+            last_coordinate=output.coordinate,
+            last_reply=reply,
+            last_observation_digest=observation.digest,
+            frame=output.frame,
         )
+        try:
+            committed = await self._store.replace(record)
+        except StaleStep as lost:  # another replica committed this step first: answer as it did
+            stored = _stored_reply(lost.current, step, observation.digest)
+            if stored is None:
+                raise StepConflict(
+                    f"step {step} lost a race with another call of this session; the session "
+                    f"expected step {lost.current.next_step}",
+                    lost.current.next_step,
+                ) from None
+            self.metrics.sessions_used.labels("replayed").inc()
+            return stored
         await self._observe_store()
         if committed is None:
             raise SessionNotFound(session.session_id, "was closed or evicted while this step ran")

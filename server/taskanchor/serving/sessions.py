@@ -1,10 +1,10 @@
 """Episode sessions: plain records in one store, behind an interface a Redis store can implement.
 
 A `Session` is plain data plus the policy's memory, an immutable value: committing a step stores a
-new record, so a failed or repeated step never changes the memory a session holds. A store that
-lives outside the process (Redis) keeps the same records, the memory serialised as a blob
-(`RunningSums.to_bytes`), and needs no locks of its own: the service serialises the steps of one
-session.
+new record, so a failed or repeated step never changes the memory a session holds. A commit names
+the step it follows: a store refuses it (`StaleStep`) when another commit of that step came first,
+which within one process the service's per-session lock rules out, and across replicas sharing a
+store outside the process (`redis_store.RedisSessionStore`) the store's atomic commit decides.
 
 The store stamps `created_at` and `last_used_at` with its own clock (unix seconds) and enforces
 the limits: a session idle longer than the TTL is gone, and when the session count or the memory
@@ -22,6 +22,8 @@ from enum import StrEnum
 from typing import Any, Protocol
 
 import numpy as np
+
+from taskanchor.policy import Policy
 
 
 class EvictionReason(StrEnum):
@@ -77,6 +79,15 @@ class Session:
     last_observation_digest: str | None = None  # of the observation that produced last_reply
     created_at: float = 0.0  # unix seconds, stamped by the store
     last_used_at: float = 0.0
+    frame: bytes | None = field(default=None, repr=False)  # appended by the last step, to log
+
+
+class StaleStep(Exception):
+    """A commit lost: the stored session is no longer at the step the commit follows."""
+
+    def __init__(self, current: Session) -> None:
+        super().__init__(f"session {current.session_id!r} is at step {current.next_step}")
+        self.current = current
 
 
 @dataclass(frozen=True)
@@ -85,10 +96,20 @@ class StoreStats:
     memory_bytes: int
 
 
-EvictionListener = Callable[[Session, EvictionReason], None]
+EvictionListener = Callable[[str, EvictionReason], None]  # (session id, reason)
 
 
 class SessionStore(Protocol):
+    async def bind(self, policy: Policy) -> None:
+        """Called once the policy is loaded, before the first session."""
+        ...
+
+    async def check(self) -> None:
+        """Raise `StoreUnavailable` when the store cannot be reached (readiness)."""
+        ...
+
+    async def close(self) -> None: ...
+
     async def add(self, session: Session) -> Session | None:
         """Store a new session, evicting others if the limits require; returns it as stored,
         None when its memory alone exceeds the budget."""
@@ -99,8 +120,9 @@ class SessionStore(Protocol):
         ...
 
     async def replace(self, session: Session) -> Session | None:
-        """Commit a new record of an existing session; None when it is gone (closed or evicted
-        meanwhile, or its memory alone exceeds the budget)."""
+        """Commit the record after step `session.next_step - 1`; None when the session is gone
+        (closed or evicted meanwhile, or its memory alone exceeds the budget); `StaleStep` when
+        the stored session is at another step (another commit of this step came first)."""
         ...
 
     async def remove(self, session_id: str) -> bool:
@@ -129,6 +151,15 @@ class InMemorySessionStore:
         self._sessions: OrderedDict[str, Session] = OrderedDict()  # least recently used first
         self._memory_bytes = 0
 
+    async def bind(self, policy: Policy) -> None:
+        return None
+
+    async def check(self) -> None:
+        return None
+
+    async def close(self) -> None:
+        return None
+
     async def add(self, session: Session) -> Session | None:
         if session.session_id in self._sessions:
             raise ValueError(f"session {session.session_id!r} exists already")
@@ -149,9 +180,13 @@ class InMemorySessionStore:
         return session
 
     async def replace(self, session: Session) -> Session | None:
-        if await self.get(session.session_id) is None:
+        current = await self.get(session.session_id)
+        if current is None:
             return None
-        stored = dataclasses.replace(session, last_used_at=self._clock())
+        if current.next_step != session.next_step - 1:
+            raise StaleStep(current)
+        # The frame is for stores that log frames; this one holds the memory itself.
+        stored = dataclasses.replace(session, frame=None, last_used_at=self._clock())
         self._put(stored)
         self._enforce_budget(stored.session_id)
         return self._sessions.get(stored.session_id)
@@ -195,4 +230,4 @@ class InMemorySessionStore:
         session = self._sessions.pop(session_id)
         self._memory_bytes -= session.memory_nbytes
         if self._on_evict is not None:
-            self._on_evict(session, reason)
+            self._on_evict(session_id, reason)

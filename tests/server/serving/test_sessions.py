@@ -35,7 +35,7 @@ def _store(**limits):
     store = InMemorySessionStore(
         SessionLimits(**limits),
         clock=clock,
-        on_evict=lambda session, reason: evicted.append((session.session_id, reason)),
+        on_evict=lambda session_id, reason: evicted.append((session_id, reason)),
     )
     return store, clock, evicted
 
@@ -69,7 +69,7 @@ def test_max_sessions_evicts_the_least_recently_used():
         clock.now += 1
         await store.add(_session("b"))
         clock.now += 1
-        await store.replace(a)  # a is now the most recently used
+        await store.replace(dataclasses.replace(a, next_step=1))  # a is the most recently used
         await store.add(_session("c"))
         assert evicted == [("b", EvictionReason.MAX_SESSIONS)]
         assert await store.get("b") is None
@@ -85,13 +85,14 @@ def test_memory_budget_evicts_least_recently_used_and_counts_bytes():
         a = await store.add(_session("a", 30))
         await store.add(_session("b", 30))
         assert (await store.stats()).memory_bytes == 60
-        grown = await store.replace(dataclasses.replace(a, memory_nbytes=60))  # a grows
+        grown = await store.replace(dataclasses.replace(a, memory_nbytes=60, next_step=1))  # grows
         assert grown is not None and (await store.stats()).memory_bytes == 90
         await store.add(_session("c", 30))  # 120 > 100: b, the least recently used, goes
         assert evicted == [("b", EvictionReason.MEMORY_BUDGET)]
         assert (await store.stats()).memory_bytes == 90
         # A session whose memory alone exceeds the budget cannot be kept; the others stay.
-        assert await store.replace(dataclasses.replace(grown, memory_nbytes=101)) is None
+        too_big = dataclasses.replace(grown, memory_nbytes=101, next_step=2)
+        assert await store.replace(too_big) is None
         assert evicted[-1] == ("a", EvictionReason.MEMORY_BUDGET)
         assert await store.add(_session("d", 101)) is None
         assert evicted[-1] == ("d", EvictionReason.MEMORY_BUDGET)

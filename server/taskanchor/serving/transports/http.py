@@ -19,7 +19,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from taskanchor import __version__
 from taskanchor.serving.auth import ApiKeys, Caller
-from taskanchor.serving.errors import BadRequest, NotReady, ServiceError, TooLarge
+from taskanchor.serving.errors import BadRequest, ServiceError, TooLarge
 from taskanchor.serving.metrics import CONTENT_TYPE as METRICS_CONTENT_TYPE
 from taskanchor.serving.metrics import ServerMetrics
 from taskanchor.serving.service import PolicyService, RequestTiming
@@ -54,7 +54,7 @@ _ERRORS = {
     413: "body larger than the server's limit",
     415: "Content-Type neither application/json nor application/msgpack",
     422: "observation does not match /v1/metadata",
-    503: "model still loading",
+    503: "model still loading, or the session store unreachable",
 }
 
 
@@ -157,9 +157,8 @@ class HttpFrontend:
         return self._reply({"status": "ok"}, Encoding.JSON)
 
     async def readyz(self) -> Response:
-        """200 once the model is loaded and warmed up, 503 before."""
-        if not self.service.ready:
-            raise NotReady()
+        """200 once the model is loaded and warmed up and the session store answers, else 503."""
+        await self.service.check_ready()
         return self._reply({"status": "ready"}, Encoding.JSON)
 
     async def metrics(self) -> Response:
