@@ -43,10 +43,10 @@ def haproxy_binary() -> str:
     return found
 
 
-@dataclass
-class Replica:
-    name: str
-    argv: Sequence[str]
+@dataclass(kw_only=True)
+class _LoopbackProcess:
+    """A process serving HTTP on a loopback port of its own, its output in `log`."""
+
     log: Path
     port: int = field(default_factory=free_port)
     process: subprocess.Popen | None = None
@@ -55,23 +55,11 @@ class Replica:
     def url(self) -> str:
         return f"http://127.0.0.1:{self.port}"
 
-    def start(self, wait: bool = True) -> None:
-        env = {
-            **os.environ,
-            "PATH": f"{VENV_BIN}{os.pathsep}{os.environ.get('PATH', '')}",
-            "TASKANCHOR_HTTP_PORT": str(self.port),
-            "TASKANCHOR_THREADS": "1",
-        }
+    def _spawn(self, argv: Sequence[str], env: dict[str, str]) -> None:
         with self.log.open("a") as sink:
             self.process = subprocess.Popen(
-                list(self.argv), env=env, stdout=sink, stderr=subprocess.STDOUT
+                list(argv), env=env, stdout=sink, stderr=subprocess.STDOUT
             )
-        if wait:
-            self.wait_ready()
-
-    def wait_ready(self) -> None:
-        assert self.process is not None
-        wait_until_ready(self.process, self.url, self.log)
 
     def kill(self) -> None:
         """SIGKILL: no shutdown of any kind, as a crashed machine."""
@@ -84,25 +72,41 @@ class Replica:
             self.process.terminate()
             self.process.wait(30)
 
+    def output(self) -> str:
+        return self.log.read_text()
 
-@dataclass
-class Proxy:
+
+@dataclass(kw_only=True)
+class Replica(_LoopbackProcess):
+    name: str
+    argv: Sequence[str]
+
+    def start(self, wait: bool = True) -> None:
+        env = {
+            **os.environ,
+            "PATH": f"{VENV_BIN}{os.pathsep}{os.environ.get('PATH', '')}",
+            "TASKANCHOR_HTTP_PORT": str(self.port),
+            "TASKANCHOR_THREADS": "1",
+        }
+        self._spawn(self.argv, env)
+        if wait:
+            self.wait_ready()
+
+    def wait_ready(self) -> None:
+        assert self.process is not None
+        wait_until_ready(self.process, self.url, self.log)
+
+
+@dataclass(kw_only=True)
+class Proxy(_LoopbackProcess):
     replicas: Sequence[Replica]
-    log: Path
-    port: int = field(default_factory=free_port)
-    process: subprocess.Popen | None = None
-
-    @property
-    def url(self) -> str:
-        return f"http://127.0.0.1:{self.port}"
 
     def start(self) -> None:
         env = {**os.environ, "TASKANCHOR_PROXY_BIND": f"127.0.0.1:{self.port}"}
         for number, replica in enumerate(self.replicas, start=1):
             env[f"TASKANCHOR_REPLICA_{number}"] = f"127.0.0.1:{replica.port}"
         argv = [haproxy_binary(), "-db", "-f", str(HAPROXY_CONFIG)]
-        with self.log.open("a") as sink:
-            self.process = subprocess.Popen(argv, env=env, stdout=sink, stderr=subprocess.STDOUT)
+        self._spawn(argv, env)
         deadline = time.monotonic() + 20
         while True:
             assert self.process.poll() is None, self.log.read_text()
@@ -111,14 +115,6 @@ class Proxy:
                     return
             assert time.monotonic() < deadline, f"the proxy got no replica ready:\n{self.output()}"
             time.sleep(0.1)
-
-    def stop(self) -> None:
-        if self.process is not None and self.process.poll() is None:
-            self.process.terminate()
-            self.process.wait(10)
-
-    def output(self) -> str:
-        return self.log.read_text()
 
     def routes(self) -> dict[str, list[str]]:
         """Session id -> the replica that answered each of its act calls, in order."""
@@ -157,9 +153,10 @@ def running_fleet(
     """`REPLICAS` replicas on `redis` (started in parallel) behind HAProxy, stopped after."""
     argv = serve_argv(checkpoint, redis.url, *extra)
     replicas = [
-        Replica(f"replica{n}", argv, directory / f"replica{n}.log") for n in range(1, REPLICAS + 1)
+        Replica(name=f"replica{n}", argv=argv, log=directory / f"replica{n}.log")
+        for n in range(1, REPLICAS + 1)
     ]
-    proxy = Proxy(replicas, directory / "haproxy.log")
+    proxy = Proxy(replicas=replicas, log=directory / "haproxy.log")
     try:
         for replica in replicas:
             replica.start(wait=False)

@@ -63,7 +63,7 @@ def _baseline(redis: RedisProcess, tmp_path: Path, tasks: str, episodes: int, wo
     redis.client().flushall()
     recorder = RedisRecorder(redis.port)
     argv = serve_argv("default", redis.url, *UNBATCHED)
-    replica = Replica("alone", argv, tmp_path / "alone.log")
+    replica = Replica(name="alone", argv=argv, log=tmp_path / "alone.log")
     replica.start()
     try:
         _finished(_eval(replica.url, tmp_path / "baseline", tasks, episodes, workers))

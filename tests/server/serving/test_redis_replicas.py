@@ -62,7 +62,7 @@ def _assert_matches(replies: list[dict[str, Any]], expected: list[Any]) -> None:
 
 def test_the_same_step_at_two_replicas_commits_once(redis_server, tmp_path, reference):
     argv = serve_argv("default", redis_server.url)
-    replicas = [Replica(name, argv, tmp_path / f"{name}.log") for name in ("a", "b")]
+    replicas = [Replica(name=n, argv=argv, log=tmp_path / f"{n}.log") for n in ("a", "b")]
     for replica in replicas:
         replica.start(wait=False)
     recorder = RedisRecorder(redis_server.port)
