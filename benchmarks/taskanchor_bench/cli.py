@@ -18,6 +18,7 @@ COMMANDS = (latency, suite, intervention, open_loop, first_reach, train_profile)
 DELEGATED = {
     "render": ("taskanchor_bench.render", "rendering cost of the simulation suite"),
     "jitter": ("taskanchor_bench.runtime_jitter", "pacing jitter of the robot-loop runtime"),
+    "scale": ("taskanchor_bench.scale", "cost of the Redis session store, HAProxy, failover"),
 }
 
 

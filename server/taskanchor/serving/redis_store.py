@@ -28,6 +28,7 @@ import asyncio
 import contextlib
 import dataclasses
 import json
+import time
 from collections import OrderedDict
 from collections.abc import Iterator, Sequence
 from typing import Any
@@ -54,6 +55,7 @@ from taskanchor.serving.sessions import (
 
 PREFIX = "taskanchor"
 _SOCKET_TIMEOUT_S = 2.0  # a store that does not answer within this fails the call with a 503
+_STATS_MAX_AGE_S = 1.0  # the counts a script returned serve stats() this long
 
 # Shared by the scripts: ARGV[1] is the key prefix; `evicted` collects (id, reason) pairs.
 _LUA_COMMON = """
@@ -90,6 +92,10 @@ local function touch(id, now, nbytes)
   redis.call('HSET', sizes, id, nbytes)
   redis.call('INCRBY', total, nbytes - old)
 end
+local function reply(status, now)  -- with the counts, so stats() needs no call of its own
+  local bytes = tonumber(redis.call('GET', total) or '0')
+  return {status, now, redis.call('ZCARD', index), bytes, unpack(evicted)}
+end
 local function enforce_budget(id, nbytes, budget)
   if nbytes > budget then drop(id, 'memory_budget') end
   while tonumber(redis.call('GET', total) or '0') > budget do
@@ -113,8 +119,7 @@ redis.call('HSET', KEYS[1], 'created_at', now, 'last_used_at', now, unpack(ARGV,
 redis.call('PEXPIRE', KEYS[1], ttl)
 touch(id, now, nbytes)
 enforce_budget(id, nbytes, tonumber(ARGV[5]))
-local status = redis.call('EXISTS', KEYS[1]) == 1 and 'ok' or 'gone'
-return {status, now, unpack(evicted)}
+return reply(redis.call('EXISTS', KEYS[1]) == 1 and 'ok' or 'gone', now)
 """
 )
 
@@ -125,8 +130,8 @@ _COMMIT = (
     + """
 local id, ttl, nbytes = ARGV[2], tonumber(ARGV[3]), tonumber(ARGV[5])
 local stored = redis.call('HGET', KEYS[1], 'next_step')
-if not stored then return {'gone', 0} end
-if stored ~= ARGV[6] then return {'stale', 0} end
+if not stored then return reply('gone', 0) end
+if stored ~= ARGV[6] then return reply('stale', 0) end
 local now = now_ms()
 redis.call('HSET', KEYS[1], 'last_used_at', now, unpack(ARGV, 9))
 if ARGV[8] ~= '' then
@@ -138,15 +143,12 @@ end
 for i = 1, 3 do redis.call('PEXPIRE', KEYS[i], ttl) end
 touch(id, now, nbytes)
 enforce_budget(id, nbytes, tonumber(ARGV[4]))
-local status = redis.call('EXISTS', KEYS[1]) == 1 and 'ok' or 'gone'
-return {status, now, unpack(evicted)}
+return reply(redis.call('EXISTS', KEYS[1]) == 1 and 'ok' or 'gone', now)
 """
 )
 
 # ARGV: prefix, ttl_ms.
-_EXPIRE = (
-    _LUA_COMMON + "\nexpire_idle(now_ms(), tonumber(ARGV[2]))\nreturn {'ok', 0, unpack(evicted)}"
-)
+_EXPIRE = _LUA_COMMON + "\nexpire_idle(now_ms(), tonumber(ARGV[2]))\nreturn reply('ok', 0)"
 
 # ARGV: prefix, id.
 _REMOVE = _LUA_COMMON + "\nreturn drop(ARGV[2], '')"
@@ -238,6 +240,7 @@ class RedisSessionStore:
         self._cache = _MemoryCache(limits.max_sessions, limits.memory_budget_bytes)
         self._policy: Policy | None = None
         self._codec: MemoryCodec = _NoMemory()
+        self._stats: tuple[float, StoreStats] | None = None  # (monotonic time, counts)
 
     @property
     def _ttl_ms(self) -> int:
@@ -328,9 +331,11 @@ class RedisSessionStore:
         with self._reachable():
             reply = await self._expire(keys=[], args=[PREFIX, self._ttl_ms])
         self._outcome(reply)
-        return (len(reply) - 2) // 2
+        return (len(reply) - 4) // 2
 
     async def stats(self) -> StoreStats:
+        if self._stats is not None and time.monotonic() - self._stats[0] < _STATS_MAX_AGE_S:
+            return self._stats[1]
         with self._reachable():
             async with self._redis.pipeline(transaction=False) as pipe:
                 sessions, total = (
@@ -365,8 +370,11 @@ class RedisSessionStore:
         return self._codec.fold_frames(base, frames)
 
     def _outcome(self, reply: Sequence[Any]) -> tuple[str, float]:
-        """(status, Redis's time in unix seconds) of a script's reply; reports its evictions."""
-        for session_id, reason in zip(reply[2::2], reply[3::2], strict=True):
+        """(status, Redis's time in unix seconds) of a script's reply; keeps its counts for
+        stats() and reports its evictions."""
+        counts = StoreStats(sessions=int(reply[2]), memory_bytes=int(reply[3]))
+        self._stats = (time.monotonic(), counts)
+        for session_id, reason in zip(reply[4::2], reply[5::2], strict=True):
             self._cache.drop(session_id.decode())
             if self._on_evict is not None:
                 self._on_evict(session_id.decode(), EvictionReason(reason.decode()))

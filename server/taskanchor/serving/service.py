@@ -181,11 +181,10 @@ class PolicyService:
         """One replanning step; `observation` as decoded from the wire (arrays or lists)."""
         policy = self._require_policy()
         session_id, step = check_session_id(session_id), check_step(step)
-        await self._owned(session_id, caller)
-        checked = check_observation(observation, policy.metadata)
         async with self._lock(session_id):
-            # Read again under the lock: a racing call of this session may have committed.
+            # Read under the lock: a racing call of this session may have committed meanwhile.
             session = await self._owned(session_id, caller)
+            checked = check_observation(observation, policy.metadata)
             stored = _stored_reply(session, step, checked.digest)
             if stored is not None:
                 self.metrics.sessions_used.labels("replayed").inc()

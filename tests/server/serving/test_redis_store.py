@@ -182,7 +182,7 @@ def test_an_unreachable_redis_is_a_store_unavailable(tmp_path: Path, policy):
         store = await _bound(_store(server.url, policy), policy)
         session = await store.add(_new_session(policy))
         server.stop()
-        for call in (store.check(), store.get(session.session_id), store.stats()):
+        for call in (store.check(), store.get(session.session_id), store.expire_idle()):
             with pytest.raises(StoreUnavailable, match="cannot be reached"):
                 await call
         server.start()
