@@ -245,9 +245,11 @@ async def _store_costs(port: int, policy: Policy, interval: int, outputs) -> dic
     session = await writer.add(session)
     session = await writer.replace(_record(session, outputs[0], policy))  # loads the script
     before = client.info("stats")["total_net_input_bytes"]
+    client.config_resetstat()
     for output in outputs[1:]:
         session = await writer.replace(_record(session, output, policy))
     written = client.info("stats")["total_net_input_bytes"] - before
+    commit_us = client.info("commandstats")["cmdstat_evalsha"]["usec_per_call"]
     pickups = []
     for _ in range(10):
         reader = RedisSessionStore(url, SessionLimits(), interval)
@@ -263,6 +265,7 @@ async def _store_costs(port: int, policy: Policy, interval: int, outputs) -> dic
         "bytes_per_step": written / (len(outputs) - 1),
         "logged_frames": client.llen(f"taskanchor:{{{session.session_id}}}:frames"),
         "pickup_ms": float(np.median(pickups)),
+        "commit_us": commit_us,
     }
 
 
@@ -368,13 +371,16 @@ def render(results: dict[str, Any], command: str) -> str:
         "a replica with an empty cache reads snapshot + log in one transaction and folds the "
         "log (median of 10), after 63 steps, when the log holds 63 mod K frames.",
         "",
-        "| snapshot every K | bytes / step | % of the memory | frames folded | pick-up ms |",
-        "|---:|---:|---:|---:|---:|",
+        "Redis's time per commit: `INFO commandstats`, EVALSHA usec_per_call (its single thread).",
+        "",
+        "| snapshot every K | bytes / step | % of the memory | commit µs in Redis "
+        "| frames folded | pick-up ms |",
+        "|---:|---:|---:|---:|---:|---:|",
     ]
     for k, row in results["store"].items():
         lines.append(
             f"| {k} | {row['bytes_per_step']:,.0f} | {100 * row['bytes_per_step'] / memory:.1f} | "
-            f"{row['logged_frames']} | {row['pickup_ms']:.2f} |"
+            f"{row['commit_us']:.0f} | {row['logged_frames']} | {row['pickup_ms']:.2f} |"
         )
     latency = results["latency"]
     lines += [
