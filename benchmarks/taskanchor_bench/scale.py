@@ -244,8 +244,8 @@ async def _store_costs(port: int, policy: Policy, interval: int, outputs) -> dic
     session = Session("0" * 32, INSTRUCTION, 1, None, memory, policy.memory_nbytes(memory))
     session = await writer.add(session)
     session = await writer.replace(_record(session, outputs[0], policy))  # loads the script
+    client.config_resetstat()  # zeroes the byte counter too: read it after
     before = client.info("stats")["total_net_input_bytes"]
-    client.config_resetstat()
     for output in outputs[1:]:
         session = await writer.replace(_record(session, output, policy))
     written = client.info("stats")["total_net_input_bytes"] - before
