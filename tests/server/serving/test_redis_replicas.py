@@ -52,6 +52,16 @@ def _ok(response: httpx.Response) -> dict[str, Any]:
     return _decoded(response)
 
 
+def _wait_routed(proxy: httpx.Client, session_ids: list[str], timeout_s: float = 30.0) -> None:
+    """Until the proxy routes every session to a replica it saw ready (its checks run each 1 s),
+    as a client waits out 503s."""
+    deadline = time.monotonic() + timeout_s
+    for session_id in session_ids:
+        while proxy.get(f"/v1/sessions/{session_id}").status_code != 200:
+            assert time.monotonic() < deadline, "the proxy did not route to a ready replica"
+            time.sleep(0.1)
+
+
 def _assert_matches(replies: list[dict[str, Any]], expected: list[Any]) -> None:
     assert len(replies) == len(expected)
     for step, (reply, output) in enumerate(zip(replies, expected, strict=True)):
@@ -119,6 +129,7 @@ def test_sessions_continue_after_every_replica_restarts(redis_server, tmp_path, 
             replica.start(wait=False)
         for replica in fleet.replicas:
             replica.wait_ready()
+        _wait_routed(client, list(sessions.values()))
         for seed, session_id in sessions.items():
             for step in range(4, 8):
                 replies[seed].append(_ok(_act(client, session_id, step, observations[seed][step])))
@@ -149,10 +160,7 @@ def test_a_redis_outage_is_a_503_and_the_episode_goes_on(redis_server, tmp_path,
         assert through.status_code == 503, through.content
         assert _decoded(through)["error"]["code"] in {"store_unavailable", "not_ready"}
         redis_server.start()
-        deadline = time.monotonic() + 20
-        while proxy.get("/readyz").status_code != 200:
-            assert time.monotonic() < deadline, "the replicas did not get ready again"
-            time.sleep(0.1)
+        _wait_routed(proxy, [session_id])
         replies += [_ok(_act(proxy, session_id, step, observations[step])) for step in range(3, 6)]
         assert proxy.get(f"/v1/sessions/{session_id}").json()["memory_frames"] == 6
         logs = "".join(r.log.read_text() for r in fleet.replicas)
