@@ -38,6 +38,7 @@ DELEGATED = {
     "render-cost": ("taskanchor_bench.render_cost", "rendering cost of the simulation suite"),
     "dataset-load": ("taskanchor_bench.dataset_load", "loading cost of a LeRobot-v3 dataset"),
     "jitter": ("taskanchor_bench.runtime_jitter", "pacing jitter of the robot-loop runtime"),
+    "scale": ("taskanchor_bench.scale", "cost of the Redis session store, HAProxy, failover"),
 }
 
 

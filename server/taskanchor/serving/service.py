@@ -33,7 +33,7 @@ from taskanchor.serving.errors import (
     StepConflict,
 )
 from taskanchor.serving.metrics import ServerMetrics
-from taskanchor.serving.sessions import Session, SessionStore, StepReply
+from taskanchor.serving.sessions import Session, SessionStore, StaleStep, StepReply
 from taskanchor.serving.validation import (
     CheckedObservation,
     check_instruction,
@@ -81,6 +81,7 @@ class PolicyService:
         started = time.perf_counter()
         policy = await loop.run_in_executor(self._executor, self._loader)
         await loop.run_in_executor(self._executor, policy.warmup)
+        await self._store.bind(policy)
         self._batcher = MicroBatcher(
             policy.act_batch, self._batching, self._executor, self.metrics.observe_batch
         )
@@ -107,6 +108,11 @@ class PolicyService:
     @property
     def ready(self) -> bool:
         return self._policy is not None
+
+    async def check_ready(self) -> None:
+        """Raise `NotReady` while the model loads, `StoreUnavailable` while the store is away."""
+        self._require_policy()
+        await self._store.check()
 
     @property
     def metadata(self) -> PolicyMetadata:
@@ -168,11 +174,10 @@ class PolicyService:
         """One replanning step; `observation` as decoded from the wire (arrays or lists)."""
         policy = self._require_policy()
         session_id, step = check_session_id(session_id), check_step(step)
-        await self._owned(session_id, caller)
-        checked = check_observation(observation, policy.metadata)
         async with self._lock(session_id):
-            # Read again under the lock: a racing call of this session may have committed.
+            # Read under the lock: a racing call of this session may have committed meanwhile.
             session = await self._owned(session_id, caller)
+            checked = check_observation(observation, policy.metadata)
             stored = _stored_reply(session, step, checked.digest)
             if stored is not None:
                 self.metrics.sessions_used.labels("replayed").inc()
@@ -220,19 +225,30 @@ class PolicyService:
             timing_ms=timing_ms,
         )
         nbytes = policy.memory_nbytes(output.memory)
-        committed = await self._store.replace(
-            dataclasses.replace(
-                session,
-                memory=output.memory,
-                memory_nbytes=nbytes,
-                step_growth_nbytes=nbytes - session.memory_nbytes,
-                memory_frames=output.memory_frames,
-                next_step=step + 1,
-                last_coordinate=output.coordinate,
-                last_reply=reply,
-                last_observation_digest=observation.digest,
-            )
+        record = dataclasses.replace(
+            session,
+            memory=output.memory,
+            memory_nbytes=nbytes,
+            step_growth_nbytes=nbytes - session.memory_nbytes,
+            memory_frames=output.memory_frames,
+            next_step=step + 1,
+            last_coordinate=output.coordinate,
+            last_reply=reply,
+            last_observation_digest=observation.digest,
+            frame=output.frame,
         )
+        try:
+            committed = await self._store.replace(record)
+        except StaleStep as lost:  # another replica committed this step first: answer as it did
+            stored = _stored_reply(lost.current, step, observation.digest)
+            if stored is None:
+                raise StepConflict(
+                    f"step {step} lost a race with another call of this session; the session "
+                    f"expected step {lost.current.next_step}",
+                    lost.current.next_step,
+                ) from None
+            self.metrics.sessions_used.labels("replayed").inc()
+            return stored
         await self._observe_store()
         if committed is None:  # closed by its client while this step ran
             raise SessionNotFound()

@@ -1,10 +1,10 @@
 """Episode sessions: plain records in one store, behind an interface a Redis store can implement.
 
 A `Session` is plain data plus the policy's memory, an immutable value: committing a step stores a
-new record, so a failed or repeated step never changes the memory a session holds. A store that
-lives outside the process (Redis) keeps the same records, the memory serialised as a blob
-(`RunningSums.to_bytes`), and needs no locks of its own: the service serialises the steps of one
-session.
+new record, so a failed or repeated step never changes the memory a session holds. A commit names
+the step it follows: a store refuses it (`StaleStep`) when another commit of that step came first,
+which within one process the service's per-session lock rules out, and across replicas sharing a
+store outside the process (`redis_store.RedisSessionStore`) the store's atomic commit decides.
 
 The store stamps `created_at` and `last_used_at` with its own clock (unix seconds) and enforces
 the limits (`SessionLimits`): a session idle longer than the TTL is gone, and when the session
@@ -24,6 +24,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from taskanchor.policy import Policy
 from taskanchor.serving.errors import MemoryBudgetExceeded, TooManySessions
 
 
@@ -95,6 +96,15 @@ class Session:
     step_growth_nbytes: int = 0  # what the last step added to memory_nbytes; the next adds as much
     created_at: float = 0.0  # unix seconds, stamped by the store
     last_used_at: float = 0.0
+    frame: bytes | None = field(default=None, repr=False)  # appended by the last step, to log
+
+
+class StaleStep(Exception):
+    """A commit lost: the stored session is no longer at the step the commit follows."""
+
+    def __init__(self, current: Session) -> None:
+        super().__init__(f"session {current.session_id!r} is at step {current.next_step}")
+        self.current = current
 
 
 @dataclass(frozen=True)
@@ -103,10 +113,20 @@ class StoreStats:
     memory_bytes: int
 
 
-EvictionListener = Callable[[Session, EvictionReason], None]
+EvictionListener = Callable[[str, EvictionReason], None]  # (session id, reason)
 
 
 class SessionStore(Protocol):
+    async def bind(self, policy: Policy) -> None:
+        """Called once the policy is loaded, before the first session."""
+        ...
+
+    async def check(self) -> None:
+        """Raise `StoreUnavailable` when the store cannot be reached (readiness)."""
+        ...
+
+    async def close(self) -> None: ...
+
     async def add(self, session: Session) -> Session:
         """Store a new session, evicting inactive ones if the limits require; returns it as
         stored. Raises `TooManySessions` or `MemoryBudgetExceeded` (nothing evicted) when no
@@ -124,8 +144,9 @@ class SessionStore(Protocol):
         ...
 
     async def replace(self, session: Session) -> Session | None:
-        """Commit a new record of an existing session; None when it is gone (closed or evicted
-        meanwhile)."""
+        """Commit the record after step `session.next_step - 1`; None when the session is gone
+        (closed or evicted meanwhile); `StaleStep` when the stored session is at another step
+        (another commit of this step came first)."""
         ...
 
     async def remove(self, session_id: str) -> bool:
@@ -153,6 +174,15 @@ class InMemorySessionStore:
         self._on_evict = on_evict
         self._sessions: OrderedDict[str, Session] = OrderedDict()  # least recently used first
         self._memory_bytes = 0
+
+    async def bind(self, policy: Policy) -> None:
+        return None
+
+    async def check(self) -> None:
+        return None
+
+    async def close(self) -> None:
+        return None
 
     async def add(self, session: Session) -> Session:
         if session.session_id in self._sessions:
@@ -185,9 +215,13 @@ class InMemorySessionStore:
         self._put(dataclasses.replace(session, last_used_at=self._clock()))
 
     async def replace(self, session: Session) -> Session | None:
-        if await self.get(session.session_id) is None:
+        current = await self.get(session.session_id)
+        if current is None:
             return None
-        stored = dataclasses.replace(session, last_used_at=self._clock())
+        if current.next_step != session.next_step - 1:
+            raise StaleStep(current)
+        # The frame is for stores that log frames; this one holds the memory itself.
+        stored = dataclasses.replace(session, frame=None, last_used_at=self._clock())
         self._put(stored)
         # Concurrent steps each made room for themselves alone: shed what they overshot if
         # inactive sessions allow it, else keep the (at most a frame per step) overshoot.
@@ -290,4 +324,4 @@ class InMemorySessionStore:
         session = self._sessions.pop(session_id)
         self._memory_bytes -= session.memory_nbytes
         if self._on_evict is not None:
-            self._on_evict(session, reason)
+            self._on_evict(session_id, reason)

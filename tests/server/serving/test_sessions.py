@@ -38,7 +38,7 @@ def _store(**limits):
     store = InMemorySessionStore(
         SessionLimits(**limits),
         clock=clock,
-        on_evict=lambda session, reason: evicted.append((session.session_id, reason)),
+        on_evict=lambda session_id, reason: evicted.append((session_id, reason)),
     )
     return store, clock, evicted
 
@@ -72,7 +72,7 @@ def test_max_sessions_evicts_the_least_recently_used_inactive_session():
         clock.now += 1
         await store.add(_session("b"))
         clock.now += 1
-        await store.replace(a)  # a is now the most recently used
+        await store.replace(dataclasses.replace(a, next_step=1))  # a is the most recently used
         clock.now += 10  # b idle 11 s: inactive; a idle 10 s: still active
         await store.add(_session("c"))
         assert evicted == [("b", EvictionReason.MAX_SESSIONS)]
@@ -142,7 +142,7 @@ def test_memory_budget_evicts_inactive_sessions_and_refuses_when_it_cannot():
         await store.add(_session("b", 30))
         assert (await store.stats()).memory_bytes == 60
         clock.now += 20
-        grown = await store.replace(dataclasses.replace(a, memory_nbytes=60))  # a grows
+        grown = await store.replace(dataclasses.replace(a, memory_nbytes=60, next_step=1))
         assert grown is not None and (await store.stats()).memory_bytes == 90
         await store.add(_session("c", 30))  # 120 > 100: b, inactive and least recent, goes
         assert evicted == [("b", EvictionReason.MEMORY_BUDGET)]
