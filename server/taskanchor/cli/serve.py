@@ -74,6 +74,13 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     _option(
         parser, "--max-wait-ms", 2.0, "how long a call waits for others to batch with", type=float
     )
+    _option(
+        parser,
+        "--company-wait-ms",
+        20.0,
+        "how long a batch waits at most for sessions whose clients act back to back",
+        type=float,
+    )
     _option(parser, "--session-ttl-s", 900.0, "evict a session idle this long", type=float)
     _option(
         parser,
@@ -152,7 +159,11 @@ def config_from_args(args: argparse.Namespace) -> ServerConfig:
             policy=args.policy,
             precision=args.precision,
         ),
-        batching=BatchingConfig(max_batch_size=args.max_batch_size, max_wait_ms=args.max_wait_ms),
+        batching=BatchingConfig(
+            max_batch_size=args.max_batch_size,
+            max_wait_ms=args.max_wait_ms,
+            company_wait_ms=args.company_wait_ms,
+        ),
         sessions=SessionLimits(
             idle_ttl_s=args.session_ttl_s,
             max_sessions=args.max_sessions,

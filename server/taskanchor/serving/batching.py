@@ -6,11 +6,19 @@ answering (health checks, other transports) during a forward. Calls that arrive 
 form the next batch. One forward runs at a time: the accelerator is the bottleneck, and a model
 is not safe to call from two threads. When a batch fails, its calls are run again one by one, so
 one bad input fails only its own call.
+
+Company: a session whose client sent its next call within `company_wait_ms` of getting its last
+reply (a client acting back to back) is expected again soon after each reply. The batch waits
+for such sessions, up to `company_wait_ms` and never longer than the last forward took:
+otherwise every forward would leave them to the next one, and N back-to-back clients would
+settle into two half-size batches. A session that comes back later (a robot pacing its calls)
+is not waited for.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import time
 from collections.abc import Callable, Sequence
@@ -31,12 +39,15 @@ class BatchingConfig:
 
     max_batch_size: int = 16
     max_wait_ms: float = 2.0
+    company_wait_ms: float = 20.0  # the longest a batch waits for back-to-back sessions
 
     def __post_init__(self) -> None:
         if self.max_batch_size < 1:
             raise ValueError(f"max_batch_size must be >= 1, got {self.max_batch_size}")
         if not 0 <= self.max_wait_ms <= 1000:
             raise ValueError(f"max_wait_ms must be in [0, 1000], got {self.max_wait_ms}")
+        if not 0 <= self.company_wait_ms <= 1000:
+            raise ValueError(f"company_wait_ms must be in [0, 1000], got {self.company_wait_ms}")
 
 
 @dataclass(frozen=True)
@@ -51,6 +62,36 @@ class _Pending:
     policy_input: PolicyInput
     future: asyncio.Future[BatchedOutput]
     submitted_at: float  # perf_counter seconds
+    key: str | None  # the session, for company
+
+
+class _Company:
+    """Which sessions come back at once after their reply, and which of them are due."""
+
+    def __init__(self, window_s: float) -> None:
+        self.window_s = window_s
+        self._replied: dict[str, float] = {}  # key -> when its last reply was handed out
+        self._eager: set[str] = set()  # keys whose last call came within the window
+
+    def arrived(self, key: str, now: float) -> None:
+        replied = self._replied.pop(key, None)
+        if replied is not None and now - replied <= self.window_s:
+            self._eager.add(key)
+        else:
+            self._eager.discard(key)
+
+    def replied(self, keys: list[str], now: float) -> None:
+        for key in keys:
+            self._replied[key] = now
+        # Keys that never came back (closed sessions) leave once they are long overdue.
+        stale = [k for k, t in self._replied.items() if now - t > 100 * self.window_s]
+        for key in stale:
+            del self._replied[key]
+            self._eager.discard(key)
+
+    def due(self, now: float) -> int:
+        """Eager sessions replied to within the window that have not come back yet."""
+        return sum(1 for k in self._eager if now - self._replied.get(k, -1e9) <= self.window_s)
 
 
 class MicroBatcher:
@@ -67,6 +108,8 @@ class MicroBatcher:
         self._on_batch = on_batch
         self._queue: asyncio.Queue[_Pending] = asyncio.Queue()
         self._worker: asyncio.Task[None] | None = None
+        self._company = _Company(config.company_wait_ms / 1000.0)
+        self._last_forward_s = 0.0
 
     def start(self) -> None:
         if self._worker is None:
@@ -83,11 +126,15 @@ class MicroBatcher:
             if not pending.future.done():
                 pending.future.set_exception(RuntimeError("the server is shutting down"))
 
-    async def submit(self, policy_input: PolicyInput) -> BatchedOutput:
+    async def submit(self, policy_input: PolicyInput, key: str | None = None) -> BatchedOutput:
+        """`key`: the call's session, so that back-to-back sessions are waited for."""
         if self._worker is None:
             raise RuntimeError("the batcher is not running")
         future: asyncio.Future[BatchedOutput] = asyncio.get_running_loop().create_future()
-        self._queue.put_nowait(_Pending(policy_input, future, time.perf_counter()))
+        now = time.perf_counter()
+        if key is not None:
+            self._company.arrived(key, now)
+        self._queue.put_nowait(_Pending(policy_input, future, now, key))
         return await future
 
     async def _run(self) -> None:
@@ -99,18 +146,21 @@ class MicroBatcher:
     async def _collect(self) -> list[_Pending]:
         batch = [await self._queue.get()]
         loop = asyncio.get_running_loop()
-        deadline = loop.time() + self._config.max_wait_ms / 1000.0
+        start = loop.time()
+        deadline = start + self._config.max_wait_ms / 1000.0
+        company_deadline = start + min(self._company.window_s, self._last_forward_s)
         while len(batch) < self._config.max_batch_size:
             if not self._queue.empty():
                 batch.append(self._queue.get_nowait())
                 continue
-            remaining = deadline - loop.time()
+            now = loop.time()
+            remaining = deadline - now
+            if remaining <= 0 and self._company.due(time.perf_counter()):
+                remaining = company_deadline - now
             if remaining <= 0:
                 break
-            try:
+            with contextlib.suppress(TimeoutError):  # then the deadlines are looked at again
                 batch.append(await asyncio.wait_for(self._queue.get(), remaining))
-            except TimeoutError:
-                break
         # A caller that gave up (a dropped connection) needs no forward.
         return [pending for pending in batch if not pending.future.done()]
 
@@ -118,6 +168,7 @@ class MicroBatcher:
         started = time.perf_counter()
         try:
             outputs = await self._call([pending.policy_input for pending in batch])
+            self._last_forward_s = time.perf_counter() - started
         except Exception as error:
             if len(batch) == 1:
                 _fail(batch[0], error)
@@ -132,6 +183,8 @@ class MicroBatcher:
             return
         if self._on_batch is not None:
             self._on_batch(len(batch))
+        keys = [pending.key for pending in batch if pending.key is not None]
+        self._company.replied(keys, time.perf_counter())
         for pending, output in zip(batch, outputs, strict=True):
             if not pending.future.done():
                 queue_ms = (started - pending.submitted_at) * 1000.0

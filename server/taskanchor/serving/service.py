@@ -203,7 +203,8 @@ class PolicyService:
                 instruction=session.instruction,
                 memory=session.memory,
                 noise_seed=step_noise_seed(session.seed, step),
-            )
+            ),
+            key=session.session_id,
         )
         output = batched.output
         if not _finite(output):  # never hand a robot NaN actions; the step is not committed

@@ -119,3 +119,56 @@ def test_batched_replies_equal_unbatched_ones(start_server, random_observation, 
             np.testing.assert_allclose(reply["actions"], expected.actions, rtol=1e-4, atol=1e-4)
             assert reply["coordinate"] == pytest.approx(expected.coordinate, abs=1e-4)
             assert reply["memory_frames"] == expected.memory_frames
+
+
+async def _back_to_back(config: BatchingConfig, clients: int, rounds: int, think_s: float):
+    """`clients` sessions, client i calling again (i + 1) * `think_s` after its reply; the batch
+    sizes."""
+    policy = EchoPolicy(delay_s=0.03)
+    with ThreadPoolExecutor(1) as executor:
+        batcher = MicroBatcher(policy.act_batch, config, executor)
+        batcher.start()
+
+        async def client(i: int) -> None:
+            for _ in range(rounds):
+                await batcher.submit(_input(0), key=f"s{i}")
+                await asyncio.sleep((i + 1) * think_s)
+
+        try:
+            await asyncio.gather(*(client(i) for i in range(clients)))
+        finally:
+            await batcher.close()
+    return policy.batches
+
+
+def test_back_to_back_sessions_are_waited_for_and_share_one_forward():
+    # Without company each forward leaves the clients still thinking to the next one.
+    config = BatchingConfig(max_batch_size=16, max_wait_ms=0.0, company_wait_ms=20.0)
+    batches = asyncio.run(_back_to_back(config, clients=6, rounds=8, think_s=0.002))
+    assert sum(batches) == 48
+    # once every session has come back quickly once, the six move as one: a forward per round
+    assert len(batches) <= 8 + 2 and batches.count(6) >= 6
+    alone = BatchingConfig(max_batch_size=16, max_wait_ms=0.0, company_wait_ms=0.0)
+    split = asyncio.run(_back_to_back(alone, clients=6, rounds=8, think_s=0.002))
+    assert len(split) >= 2 * 8 - 2  # the first client back runs ahead: two forwards a round
+
+
+def test_a_paced_session_is_not_waited_for():
+    config = BatchingConfig(max_batch_size=16, max_wait_ms=0.0, company_wait_ms=200.0)
+
+    async def scenario() -> list[float]:
+        policy = EchoPolicy(delay_s=0.01)
+        with ThreadPoolExecutor(1) as executor:
+            batcher = MicroBatcher(policy.act_batch, config, executor)
+            batcher.start()
+            try:
+                waits = []
+                for _ in range(3):
+                    # "slow" comes back after 0.3 s: not eager, so "fast" never waits for it
+                    waits.append((await batcher.submit(_input(0), key="slow")).queue_ms)
+                    await asyncio.sleep(0.3)
+                return waits
+            finally:
+                await batcher.close()
+
+    assert max(asyncio.run(scenario())) < 100  # far below the 200 ms it could have waited
