@@ -13,7 +13,9 @@ Layout (Hugging Face LeRobot, codebase_version "v3.0"; LeRobot's own reader open
     meta/info.json            codebase_version, robot_type, fps, total_episodes/frames/tasks,
                               chunks_size, data/video_files_size_in_mb, splits, data_path,
                               video_path, features {name: {dtype, shape, names}}
-    meta/stats.json           {feature: {min, max, mean, std, count}} over the whole dataset
+    meta/stats.json           {feature: {min, max, mean, std, count, q01, q10, q50, q90, q99}}
+                              over the whole dataset (quantiles merged across episodes as
+                              LeRobot does: see taskanchor_data.stats)
     meta/tasks.parquet        task (the instruction string) -> task_index
     meta/episodes/chunk-000/file-000.parquet
                               one row per episode: episode_index, tasks, length,
@@ -26,7 +28,9 @@ Layout (Hugging Face LeRobot, codebase_version "v3.0"; LeRobot's own reader open
                               new file starts once data_files_size_in_mb is reached, and a new
                               chunk-XXX folder every chunks_size files
     videos/observation.images.<cam>/chunk-000/file-000.mp4
-                              only with StorageSettings(camera_dtype="video")
+                              only with StorageSettings(camera_dtype="video") (`taskanchor-sim
+                              record --video`); many episodes per file, a new file past
+                              video_files_size_in_mb (200, LeRobot 0.4.4's value)
 
 Frame columns of data/*.parquet:
 
@@ -47,6 +51,11 @@ and list them in meta/info.json's "features" as
 `success` column to the episodes table. `LeRobotDataset` reads recordings without these columns
 too (then `ep.milestone is None`), and `require_annotations()` raises a MissingAnnotationsError
 saying what is missing. Image features may be dtype "image" or "video" (decoded with PyAV).
+
+Opening a dataset in LeRobot: `LeRobotDataset(repo_id, root=ROOT)`. For video-backed datasets
+LeRobot decodes with torchcodec by default, which loads the system's FFmpeg libraries; where no
+system FFmpeg exists, pass `video_backend="pyav"` (PyAV's wheels bundle their own FFmpeg, the one
+this package uses too). The q01/q99 stats are what LeRobot's QUANTILES normalisation needs.
 
 Loading cost (PNG decoding dominates; `LeRobotDataset(root, decode_threads=N)` spreads it):
 `taskanchor-bench dataset-load --episodes 50 --frames 300 --size 96`.

@@ -10,7 +10,14 @@ from typing import Any
 
 from taskanchor_data.errors import DatasetFormatError
 from taskanchor_data.features import REQUIRED_FEATURES, FeatureSpec, camera_names
-from taskanchor_data.layout import CODEBASE_VERSION, DATA_PATH, INFO_PATH
+from taskanchor_data.layout import (
+    CODEBASE_VERSION,
+    DATA_PATH,
+    DEFAULT_CHUNK_SIZE,
+    DEFAULT_DATA_FILE_SIZE_IN_MB,
+    DEFAULT_VIDEO_FILE_SIZE_IN_MB,
+    INFO_PATH,
+)
 
 _REQUIRED_KEYS = ("codebase_version", "fps", "features", "total_episodes", "total_frames")
 
@@ -25,9 +32,9 @@ class DatasetInfo:
     total_episodes: int = 0
     total_frames: int = 0
     total_tasks: int = 0
-    chunks_size: int = 1000
-    data_files_size_in_mb: float = 100
-    video_files_size_in_mb: float = 500
+    chunks_size: int = DEFAULT_CHUNK_SIZE
+    data_files_size_in_mb: float = DEFAULT_DATA_FILE_SIZE_IN_MB
+    video_files_size_in_mb: float = DEFAULT_VIDEO_FILE_SIZE_IN_MB
     data_path: str = DATA_PATH
     video_path: str | None = None
     codebase_version: str = CODEBASE_VERSION
@@ -99,9 +106,13 @@ class DatasetInfo:
                 total_episodes=int(raw["total_episodes"]),
                 total_frames=int(raw["total_frames"]),
                 total_tasks=int(raw.get("total_tasks", 0)),
-                chunks_size=int(raw.get("chunks_size", 1000)),
-                data_files_size_in_mb=raw.get("data_files_size_in_mb", 100),
-                video_files_size_in_mb=raw.get("video_files_size_in_mb", 500),
+                chunks_size=int(raw.get("chunks_size", DEFAULT_CHUNK_SIZE)),
+                data_files_size_in_mb=raw.get(
+                    "data_files_size_in_mb", DEFAULT_DATA_FILE_SIZE_IN_MB
+                ),
+                video_files_size_in_mb=raw.get(
+                    "video_files_size_in_mb", DEFAULT_VIDEO_FILE_SIZE_IN_MB
+                ),
                 data_path=str(raw.get("data_path", DATA_PATH)),
                 video_path=raw.get("video_path") or None,
                 codebase_version=str(raw["codebase_version"]),

@@ -1,7 +1,7 @@
 """Where each file of a LeRobotDataset v3 lives under its root.
 
     meta/info.json                                   schema, fps, counts, path templates
-    meta/stats.json                                  per-feature min/max/mean/std/count
+    meta/stats.json                                  per-feature min/max/mean/std/count/q01..q99
     meta/tasks.parquet                               task string -> task_index
     meta/episodes/chunk-000/file-000.parquet         one row per episode
     data/chunk-{c:03d}/file-{f:03d}.parquet          frames of many episodes, rolled over by size
@@ -24,10 +24,11 @@ EPISODES_PATH = EPISODES_DIR + "/chunk-{chunk_index:03d}/file-{file_index:03d}.p
 DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 VIDEO_PATH = "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4"
 
-# LeRobot's defaults, so a dataset written here rolls over exactly where LeRobot's would.
+# LeRobot 0.4.4's defaults (lerobot.datasets.utils), so a dataset written here rolls over
+# exactly where LeRobot's would: 1000 files a chunk, data files at 100 MB, video files at 200 MB.
 DEFAULT_CHUNK_SIZE = 1000
 DEFAULT_DATA_FILE_SIZE_IN_MB = 100
-DEFAULT_VIDEO_FILE_SIZE_IN_MB = 500
+DEFAULT_VIDEO_FILE_SIZE_IN_MB = 200
 
 
 @dataclass(frozen=True)

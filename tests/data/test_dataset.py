@@ -18,6 +18,7 @@ from taskanchor_data import (
     MissingAnnotationsError,
     StorageSettings,
 )
+from taskanchor_data.stats import QUANTILE_KEYS
 
 TASKS = ("put the block back where it was", "open the drawer you saw last")
 H, W = 16, 24
@@ -172,7 +173,7 @@ def test_metadata_matches_the_data(tmp_path: Path) -> None:
     stats = json.loads((root / "meta/stats.json").read_text())
     assert set(stats) == set(features)
     for key, s in stats.items():
-        assert set(s) == {"min", "max", "mean", "std", "count"}, key
+        assert set(s) == {"min", "max", "mean", "std", "count", *QUANTILE_KEYS}, key
     state = np.concatenate([[f["state"] for f in frames] for _, frames in episodes])
     np.testing.assert_allclose(stats["observation.state"]["mean"], state.mean(0), rtol=1e-6)
     np.testing.assert_allclose(stats["observation.state"]["std"], state.std(0), rtol=1e-6)

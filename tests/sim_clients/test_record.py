@@ -1,7 +1,11 @@
+import json
+
 import numpy as np
+import pyarrow.parquet as pq
 import pytest
 
 from taskanchor_data import LeRobotDataset
+from taskanchor_data.stats import QUANTILE_KEYS, QUANTILES
 from taskanchor_sim.cli import main
 from taskanchor_sim.tasks import TASKS
 
@@ -41,3 +45,64 @@ def test_record_is_deterministic(recorded, tmp_path):
 def test_record_refuses_an_existing_dataset(recorded):
     with pytest.raises(SystemExit, match="is not empty"):
         main(["record", "--task", "ObserveAndPick", "--episodes", "1", "--out", str(recorded)])
+
+
+def _numeric_features(root):
+    features = json.loads((root / "meta/info.json").read_text())["features"]
+    return [key for key, spec in features.items() if spec["dtype"] not in ("image", "video")]
+
+
+def _episode_columns(root, key):
+    """Each episode's values of a numeric feature, as (T, D) float64, read from data/*.parquet."""
+    columns = list(dict.fromkeys([key, "episode_index"]))
+    table = pq.read_table(sorted(root.glob("data/*/*.parquet")), columns=columns)
+    values = np.asarray(table[key].to_pylist(), dtype=np.float64).reshape(table.num_rows, -1)
+    episodes = np.asarray(table["episode_index"].to_pylist())
+    return [values[episodes == i] for i in np.unique(episodes)]
+
+
+def test_record_writes_lerobots_quantiles_for_every_numeric_feature(recorded):
+    stats = json.loads((recorded / "meta/stats.json").read_text())
+    rows = pq.read_table(recorded / "meta/episodes/chunk-000/file-000.parquet").to_pylist()
+    numeric = _numeric_features(recorded)
+    assert {"observation.state", "action", "annotation.coordinate"} <= set(numeric)
+    for key in numeric:
+        episodes = _episode_columns(recorded, key)
+        counts = np.array([len(e) for e in episodes], dtype=np.float64)
+        for name, q in zip(QUANTILE_KEYS, QUANTILES, strict=True):
+            per_episode = np.stack([np.quantile(e, q, axis=0) for e in episodes])
+            for row, expected in zip(rows, per_episode, strict=True):  # each episode: exact
+                np.testing.assert_allclose(row[f"stats/{key}/{name}"], expected, rtol=1e-6)
+            # the dataset: LeRobot's count-weighted mean of the episodes' quantiles
+            merged = counts @ per_episode / counts.sum()
+            np.testing.assert_allclose(stats[key][name], merged, rtol=1e-6, err_msg=key)
+    main_q = np.asarray(stats["observation.images.main"]["q50"])
+    assert main_q.shape == (3, 1, 1) and 0.0 <= main_q.min() <= main_q.max() <= 1.0
+
+
+def test_record_video_round_trips_through_the_reader(recorded, tmp_path):
+    out = tmp_path / "video-ds"
+    args = ["record", "--task", "ObserveAndPick", "--episodes", "1", "--video", "--out", str(out)]
+    assert main(args) == 0
+    features = json.loads((out / "meta/info.json").read_text())["features"]
+    assert {features[f"observation.images.{c}"]["dtype"] for c in ("main", "wrist")} == {"video"}
+    assert len(list(out.glob("videos/observation.images.*/chunk-000/file-000.mp4"))) == 2
+    video, image = LeRobotDataset(out).episode(0), LeRobotDataset(recorded).episode(0)
+    assert video.num_frames == image.num_frames
+    assert np.array_equal(video.action, image.action)
+    assert np.array_equal(video.milestone, image.milestone)
+    for cam in ("main", "wrist"):
+        assert video.images[cam].shape == image.images[cam].shape
+        error = np.abs(video.images[cam].astype(int) - image.images[cam].astype(int))
+        assert error.mean() < 3.0, cam  # H.264 at crf 18: a few levels of 255
+    stats = json.loads((out / "meta/stats.json").read_text())  # one episode: numpy's, exactly
+    (state,) = _episode_columns(out, "observation.state")
+    for name, q in zip(QUANTILE_KEYS, QUANTILES, strict=True):
+        np.testing.assert_allclose(stats["observation.state"][name], np.quantile(state, q, 0))
+
+
+def test_record_video_refuses_an_odd_image_size(tmp_path):
+    args = ["record", "--task", "ObserveAndPick", "--episodes", "1", "--video"]
+    with pytest.raises(SystemExit, match="even --image-size"):
+        main([*args, "--image-size", "95", "--out", str(tmp_path / "odd")])
+    assert not (tmp_path / "odd").exists()

@@ -3,6 +3,10 @@
 Every frame carries its milestone m and coordinate p* = m / M. Episodes the expert fails are
 left out (and counted), so the dataset holds demonstrations of success only; seeds are taken in
 order from `--seed-start`, so the same command writes the same dataset.
+
+Cameras are stored as lossless PNG frames inside data/*.parquet, or with `--video` as H.264
+mp4 files under videos/ (LeRobot's video-backed layout: far smaller, lossy by a few intensity
+levels, see `taskanchor_data.VideoSettings`).
 """
 
 from __future__ import annotations
@@ -16,7 +20,7 @@ from typing import Any
 
 from tqdm import tqdm
 
-from taskanchor_data import DatasetWriter
+from taskanchor_data import DatasetWriter, StorageSettings
 from taskanchor_sim.env import CONTROL_HZ, ROBOT_TYPE
 from taskanchor_sim.rollout import run_expert_episode
 from taskanchor_sim.tasks import TASKS
@@ -29,6 +33,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--seed-start", type=int, default=0, help="first seed (default 0)")
     parser.add_argument("--out", type=Path, required=True, help="dataset folder (must not exist)")
     parser.add_argument("--image-size", type=int, default=96, help="camera size in pixels")
+    parser.add_argument(
+        "--video",
+        action="store_true",
+        help="store the cameras as mp4 video files (LeRobot dtype 'video'; needs an even size)",
+    )
     parser.add_argument(
         "--action-noise",
         type=float,
@@ -49,6 +58,11 @@ def run(args: argparse.Namespace) -> int:
     unknown = [n for n in names if n not in TASKS]
     if unknown:
         raise SystemExit(f"unknown task {unknown[0]!r}; choose from: all, {', '.join(TASKS)}")
+    if args.video and args.image_size % 2:
+        raise SystemExit(
+            f"taskanchor-sim record: --video needs an even --image-size (H.264 in yuv420p), "
+            f"got {args.image_size}"
+        )
     jobs = [
         (name, seed, args.image_size, args.action_noise)
         for name in names
@@ -57,7 +71,11 @@ def run(args: argparse.Namespace) -> int:
     failed: dict[str, int] = {}
     try:
         writer = DatasetWriter(
-            args.out, fps=CONTROL_HZ, robot_type=ROBOT_TYPE, overwrite=args.overwrite
+            args.out,
+            fps=CONTROL_HZ,
+            robot_type=ROBOT_TYPE,
+            overwrite=args.overwrite,
+            storage=StorageSettings(camera_dtype="video" if args.video else "image"),
         )
     except FileExistsError as error:
         raise SystemExit(f"taskanchor-sim record: {error}") from None
