@@ -26,7 +26,7 @@ $(DEV_STAMP): $(BIN)/python constraints.txt requirements-dev.txt $(PACKAGES)
 	bash scripts/system-deps.sh
 	$(PIP) install -c constraints.txt torch
 	$(PIP) install -c constraints.txt -r requirements-dev.txt \
-		-e "./client[grpc]" -e ./server -e ./data -e ./train -e "./sim_clients[policy]" -e ./benchmarks
+		-e "./client[grpc]" -e ./server -e ./data -e ./train -e "./sim_clients[policy,rerun]" -e ./benchmarks
 	touch $(DEV_STAMP) $(SERVE_STAMP)
 
 serve: $(SERVE_STAMP)

@@ -17,6 +17,7 @@ def test_a_checkpoint_is_evaluated_in_process(tmp_path, capsys):
     assert results["tasks"]["ObserveAndPick"]["episodes"] == 1
     assert (results["run"]["checkpoint"], results["run"]["memory_path"]) == ("default", "serving")
     assert "wrote" in capsys.readouterr().out
+    assert (out / "index.html").read_text().count('<tr class="episode">') == 1  # same report
 
 
 def test_in_process_with_several_workers_is_refused(tmp_path, capsys):

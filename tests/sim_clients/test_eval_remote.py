@@ -1,5 +1,6 @@
 """End to end: `taskanchor-sim eval` against a live default-policy server, over HTTP and over
-gRPC, writes results.json of the documented shape, the videos and the coordinate plots."""
+gRPC, writes results.json of the documented shape, the videos, the coordinate plots and the
+report tying them together."""
 
 from __future__ import annotations
 
@@ -68,3 +69,9 @@ def test_eval_writes_results_videos_and_plots(policy_server, run_sim, tmp_path, 
         with Image.open(plot) as image:
             assert image.format == "PNG" and image.width > 100 and image.height > 100
             assert image.convert("L").getextrema()[0] < 128  # something is drawn on it
+
+    report = (out / "index.html").read_text()  # every episode, both reference rows, the files
+    assert report.count('<tr class="episode">') == len(TASKS) * EPISODES
+    assert "reference: expert" in report and "reference: no-memory" in report
+    assert all(f'src="videos/{v.name}"' in report for v in videos)
+    assert all(f'src="plots/{p.name}"' in report for p in plots)

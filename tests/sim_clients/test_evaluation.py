@@ -3,28 +3,10 @@ from contextlib import contextmanager
 
 import av
 import numpy as np
+from support.scripted_policy import PROTOCOL, HoldStill
 
-from taskanchor_client.runtime import ExecutionProtocol
 from taskanchor_sim.evaluation import collect, plan_jobs, run_episode, run_jobs, write_outputs
 from taskanchor_sim.tasks import TASKS
-
-PROTOCOL = ExecutionProtocol(20, 10, 10)
-
-
-class HoldStill:
-    """A policy that keeps the gripper where it is and reports a fixed coordinate."""
-
-    coordinate = 0.25
-
-    def __init__(self):
-        self.calls = 0
-
-    def act(self, observation):
-        self.calls += 1
-        target = np.concatenate([observation["state"][:4], [0.0]]).astype(np.float32)
-        return type(
-            "Reply", (), {"actions": np.tile(target, (20, 1)), "coordinate": self.coordinate}
-        )
 
 
 def test_an_episode_calls_the_policy_at_every_replanning_point():

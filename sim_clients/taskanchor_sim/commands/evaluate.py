@@ -6,7 +6,10 @@ package) and runs the same episodes through the same robot-loop runtime and poli
 
 Writes OUT/results.json (per task SR, TSR, CSR, coordinate error, latency, every episode; the
 run's wall time as `run.wall_s`), OUT/videos/*.mp4 for the first `--video-episodes` episodes of
-each task and OUT/plots/*.png (predicted coordinate vs p* over the episode) for every episode.
+each task, OUT/plots/*.png (predicted coordinate vs p* over the episode) for every episode, and
+OUT/index.html, a page with the results table, the reference rows and every episode with its
+video and plot inline. `--rerun FILE.rrd` (the `rerun` extra) also logs every episode for the
+rerun viewer: cameras, state, actions, action chunks, p and p*, stage events.
 Two reference rows run locally on the same seeds (unless --no-reference): the scripted expert
 (closed-loop on the simulator state) and the present-only expert, the best policy without
 memory (`taskanchor_sim.experts.present_only`), which measures each task's chance level.
@@ -42,6 +45,7 @@ from taskanchor_sim.evaluation import (
     write_outputs,
 )
 from taskanchor_sim.evaluation.remote import ServerTarget, run_remote
+from taskanchor_sim.evaluation.rerun_log import RerunMissing, require_rerun
 from taskanchor_sim.references import present_only_reference
 from taskanchor_sim.tasks import TASKS
 
@@ -104,6 +108,12 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         "--no-plots", action="store_true", help="skip the per-episode coordinate plots"
     )
     parser.add_argument(
+        "--rerun",
+        type=Path,
+        metavar="FILE.rrd",
+        help="also write the episodes as a rerun recording (the rerun extra: rerun-sdk)",
+    )
+    parser.add_argument(
         "--memory-path",
         choices=("serving", "reference"),
         default="serving",
@@ -132,6 +142,11 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
+    if args.rerun is not None:  # before any episode runs, not after
+        try:
+            require_rerun()
+        except RerunMissing as error:
+            raise UsageError(str(error)) from error
     if args.checkpoint is not None:
         return _evaluate_in_process(args)
     tasks = args.tasks
@@ -208,11 +223,14 @@ def _finish(
         "machine": f"{platform.machine()}, {os.cpu_count()} CPUs",
         "command": " ".join(sys.argv),
     }
-    results = write_outputs(args.out, outcomes, reference, run_info, plots=not args.no_plots)
+    results = write_outputs(
+        args.out, outcomes, reference, run_info, plots=not args.no_plots, rerun=args.rerun
+    )
     print(results_table(results))
+    rerun = "" if args.rerun is None else f" and {args.rerun}"
     print(
         f"{sum(map(len, outcomes.values()))} episodes in {wall_s:.1f} s (wall time) with "
-        f"{args.workers} worker(s); wrote {args.out}/results.json"
+        f"{args.workers} worker(s); wrote {args.out}/results.json, {args.out}/index.html{rerun}"
     )
     return 0
 

@@ -18,7 +18,7 @@ from taskanchor_sim.metrics import EpisodeResult
 from taskanchor_sim.rollout import make_env
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class CallRecord:
     """One replanning call: when, what the policy predicted, what the truth was."""
 
@@ -26,6 +26,17 @@ class CallRecord:
     coordinate: float | None  # predicted p_t (None for a policy without a coordinate)
     target: float  # ground-truth p*_t = m_t / M at that tick
     latency_ms: float
+    chunk: np.ndarray | None = field(default=None, repr=False)  # the actions (H, A) it returned
+
+
+@dataclass(frozen=True, eq=False)
+class EpisodeTrace:
+    """What happened at every tick (T executed actions, T + 1 observations): small enough to
+    keep for every episode, for the rerun log."""
+
+    states: np.ndarray  # (T + 1, S) float32, the state of every observation
+    actions: np.ndarray  # (T, A) float32, the action executed at each tick
+    milestones: np.ndarray  # (T + 1,) int64, m_t of every observation
 
 
 @dataclass(frozen=True)
@@ -33,7 +44,12 @@ class EpisodeOutcome:
     result: EpisodeResult
     calls: tuple[CallRecord, ...]
     frames: tuple[np.ndarray, ...] = field(default=(), repr=False)  # main|wrist per tick if kept
-    milestones: tuple[int, ...] = field(default=(), repr=False)  # per kept frame
+    trace: EpisodeTrace | None = field(default=None, repr=False)
+
+    @property
+    def milestones(self) -> tuple[int, ...]:
+        """m_t per observation (empty without a trace)."""
+        return () if self.trace is None else tuple(int(m) for m in self.trace.milestones)
 
     @property
     def mean_latency_ms(self) -> float:
@@ -70,9 +86,12 @@ class _RecordingEnv:
         self.env, self.seed, self.keep_frames = env, seed, keep_frames
         self.infos: list[Mapping[str, Any]] = []
         self.frames: list[np.ndarray] = []
+        self.states: list[np.ndarray] = []
+        self.actions: list[np.ndarray] = []
 
     def _keep(self, observation: Mapping[str, Any], info: Mapping[str, Any]) -> None:
         self.infos.append(info)
+        self.states.append(np.asarray(observation["state"], dtype=np.float32))
         if self.keep_frames:
             images = observation["images"]
             self.frames.append(np.concatenate([images["main"], images["wrist"]], axis=1))
@@ -83,9 +102,9 @@ class _RecordingEnv:
         return observation, info
 
     def step(self, action: np.ndarray) -> tuple[Any, float, bool, bool, Mapping[str, Any]]:
-        observation, reward, terminated, truncated, info = self.env.step(
-            np.asarray(action, dtype=np.float32)
-        )
+        action = np.asarray(action, dtype=np.float32)
+        self.actions.append(action)
+        observation, reward, terminated, truncated, info = self.env.step(action)
         self._keep(observation, info)
         return observation, reward, terminated, truncated, info
 
@@ -113,9 +132,14 @@ def run_episode(
             coordinate=getattr(r.reply, "coordinate", None),
             target=infos[r.tick]["milestone"] / infos[r.tick]["num_milestones"],
             latency_ms=r.latency_ms,
+            chunk=np.asarray(r.reply.actions, dtype=np.float32),
         )
         for r in replies
     )
     result = EpisodeResult.from_info(task, seed, record.steps, record.final_info)
-    milestones = tuple(int(i["milestone"]) for i in infos) if keep_frames else ()
-    return EpisodeOutcome(result, calls, tuple(recording.frames), milestones)
+    trace = EpisodeTrace(
+        states=np.stack(recording.states),
+        actions=np.array(recording.actions, dtype=np.float32),
+        milestones=np.array([int(i["milestone"]) for i in infos], dtype=np.int64),
+    )
+    return EpisodeOutcome(result, calls, tuple(recording.frames), trace)

@@ -1,4 +1,5 @@
-"""Evaluation runs: many (task, seed) episodes against one policy, then results, videos, plots.
+"""Evaluation runs: many (task, seed) episodes against one policy, then results, videos, plots,
+an HTML report (`report.py`) and optionally a rerun recording (`rerun_log.py`).
 
 `run_jobs` takes a `SessionOpener`: a callable that opens a policy session for a task's
 instruction and a seed. A remote server (`remote.py`) and an in-process policy (the server
@@ -7,6 +8,7 @@ package's `taskanchor evaluate`) both provide one, so both are evaluated by the 
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import AbstractContextManager
@@ -20,6 +22,8 @@ from taskanchor_client.errors import PolicyServerError
 from taskanchor_client.runtime import ExecutionProtocol
 from taskanchor_sim.evaluation.episode import EpisodeOutcome, run_episode
 from taskanchor_sim.evaluation.plots import plot_coordinates
+from taskanchor_sim.evaluation.report import EpisodeMedia, write_report
+from taskanchor_sim.evaluation.rerun_log import write_rerun
 from taskanchor_sim.evaluation.results import build_results, write_results
 from taskanchor_sim.metrics import EpisodeResult
 from taskanchor_sim.rollout import make_env, run_expert_episode
@@ -115,26 +119,42 @@ def write_outputs(
     reference: dict[str, dict[str, list[EpisodeResult]]],
     run: dict[str, Any],
     plots: bool = True,
+    rerun: Path | None = None,
 ) -> dict[str, Any]:
-    """results.json, videos/TASK_seedS.mp4 for kept episodes, plots/TASK_seedS.png for all."""
+    """results.json, videos/TASK_seedS.mp4 for kept episodes, plots/TASK_seedS.png for all,
+    the rerun recording at `rerun` if given, and index.html tying them together."""
     out.mkdir(parents=True, exist_ok=True)
     results = build_results(outcomes, reference, run)
     write_results(results, out / "results.json")
+    media: dict[tuple[str, int], EpisodeMedia] = {}
     for task, items in outcomes.items():
-        m_total = TASKS[task].num_milestones
         for outcome in items:
-            name = f"{task}_seed{outcome.result.seed}"
-            if outcome.frames:
-                (out / "videos").mkdir(exist_ok=True)
-                frames = (
-                    compose_frame(f[:, : f.shape[1] // 2], f[:, f.shape[1] // 2 :], m, m_total)
-                    for f, m in zip(outcome.frames, outcome.milestones, strict=True)
-                )
-                write_mp4(out / "videos" / f"{name}.mp4", frames)
-            if plots:
-                (out / "plots").mkdir(exist_ok=True)
-                plot_coordinates(outcome, out / "plots" / f"{name}.png", name)
+            media[(task, outcome.result.seed)] = _write_media(out, task, outcome, plots)
+    if rerun is not None:
+        write_rerun(rerun, outcomes, progress=True)
+    rerun_file = None if rerun is None else os.path.relpath(rerun, out)
+    write_report(out, results, media, rerun_file)
     return results
+
+
+def _write_media(out: Path, task: str, outcome: EpisodeOutcome, plots: bool) -> EpisodeMedia:
+    """The episode's video (if its frames were kept) and coordinate plot, named TASK_seedS."""
+    name = f"{task}_seed{outcome.result.seed}"
+    video = plot = None
+    if outcome.frames:
+        (out / "videos").mkdir(exist_ok=True)
+        m_total = TASKS[task].num_milestones
+        frames = (
+            compose_frame(f[:, : f.shape[1] // 2], f[:, f.shape[1] // 2 :], m, m_total)
+            for f, m in zip(outcome.frames, outcome.milestones, strict=True)
+        )
+        video = f"videos/{name}.mp4"
+        write_mp4(out / video, frames)
+    if plots:
+        (out / "plots").mkdir(exist_ok=True)
+        plot = f"plots/{name}.png"
+        plot_coordinates(outcome, out / plot, name)
+    return EpisodeMedia(video, plot)
 
 
 def collect(
