@@ -23,8 +23,8 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from taskanchor_sim.evaluation.episode import EpisodeOutcome
-from taskanchor_sim.tasks import TASKS
+from taskanchor_sim.evaluation.episode import EpisodeOutcome, EpisodeTrace
+from taskanchor_sim.tasks import TASKS, TaskSpec
 
 APPLICATION_ID = "taskanchor-eval"
 TIMELINE = "step"
@@ -73,40 +73,49 @@ def _log_episode(rr: Any, recording: Any, task: str, outcome: EpisodeOutcome) ->
     if outcome.trace is None:
         raise ValueError(f"{task} seed {outcome.result.seed}: the outcome has no trace to log")
     root = episode_path(task, outcome.result.seed)
-    spec = TASKS[task]
-    trace = outcome.trace
-    recording.log(
-        f"{root}/state", rr.SeriesLines(names=_names(STATE_NAMES, trace.states)), static=True
-    )
-    recording.log(
-        f"{root}/action", rr.SeriesLines(names=_names(ACTION_NAMES, trace.actions)), static=True
-    )
+    _log_series_names(rr, recording, root, outcome.trace)
+    _log_ticks(rr, recording, root, TASKS[task], outcome)
+    _log_calls(rr, recording, root, outcome)
+    recording.set_time(TIMELINE, sequence=len(outcome.trace.states) - 1)
+    recording.log(f"{root}/stages", _ending(rr, outcome))
+
+
+def _log_series_names(rr: Any, recording: Any, root: str, trace: EpisodeTrace) -> None:
+    """Static legends, so the viewer's plots say which line is which."""
+    states, actions = _names(STATE_NAMES, trace.states), _names(ACTION_NAMES, trace.actions)
+    recording.log(f"{root}/state", rr.SeriesLines(names=states), static=True)
+    recording.log(f"{root}/action", rr.SeriesLines(names=actions), static=True)
     recording.log(f"{root}/coordinate/p", rr.SeriesPoints(names="p (predicted)"), static=True)
     recording.log(f"{root}/coordinate/p_star", rr.SeriesLines(names="p* (truth)"), static=True)
+
+
+def _log_ticks(rr: Any, recording: Any, root: str, spec: TaskSpec, outcome: EpisodeOutcome) -> None:
+    """Per control tick: state, executed action, p*, the cameras if kept, stages completed."""
+    trace = outcome.trace
     for tick, state in enumerate(trace.states):
         recording.set_time(TIMELINE, sequence=tick)
         recording.log(f"{root}/state", rr.Scalars(state))
-        recording.log(
-            f"{root}/coordinate/p_star", rr.Scalars(trace.milestones[tick] / spec.num_milestones)
-        )
+        p_star = trace.milestones[tick] / spec.num_milestones
+        recording.log(f"{root}/coordinate/p_star", rr.Scalars(p_star))
         if tick < len(trace.actions):
             recording.log(f"{root}/action", rr.Scalars(trace.actions[tick]))
         if tick < len(outcome.frames):
             _log_cameras(rr, recording, root, outcome.frames[tick])
         if tick and trace.milestones[tick] > trace.milestones[tick - 1]:
-            stage = spec.stage_names[int(trace.milestones[tick]) - 1]
-            done = f"stage {trace.milestones[tick]} / {spec.num_milestones} done: {stage}"
+            m = int(trace.milestones[tick])
+            done = f"stage {m} / {spec.num_milestones} done: {spec.stage_names[m - 1]}"
             recording.log(f"{root}/stages", rr.TextLog(done, level="INFO"))
+
+
+def _log_calls(rr: Any, recording: Any, root: str, outcome: EpisodeOutcome) -> None:
+    """Per policy call, at its tick: the whole action chunk and the predicted coordinate."""
     for call in outcome.calls:
         recording.set_time(TIMELINE, sequence=call.tick)
         if call.chunk is not None:
-            recording.log(
-                f"{root}/action_chunk", rr.Tensor(call.chunk, dim_names=("horizon", "action"))
-            )
+            chunk = rr.Tensor(call.chunk, dim_names=("horizon", "action"))
+            recording.log(f"{root}/action_chunk", chunk)
         if call.coordinate is not None:
             recording.log(f"{root}/coordinate/p", rr.Scalars(call.coordinate))
-    recording.set_time(TIMELINE, sequence=len(trace.states) - 1)
-    recording.log(f"{root}/stages", _ending(rr, outcome))
 
 
 def _names(names: Sequence[str], values: np.ndarray) -> list[str]:
