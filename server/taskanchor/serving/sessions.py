@@ -160,6 +160,54 @@ class SessionStore(Protocol):
     async def stats(self) -> StoreStats: ...
 
 
+# ---- the refusals, worded once: a client reads the same message from every store -------------
+
+NEW_SESSION = "a new session"  # what `budget_full_message` names for an add
+
+
+def step_needing(nbytes: int) -> str:
+    """What `budget_full_message` names for a step after which the session holds `nbytes`."""
+    return f"this step (the session would hold {nbytes} bytes)"
+
+
+def quota_full_message(limits: SessionLimits) -> str:
+    """The 429 when the caller's key holds its quota of active sessions."""
+    return (
+        f"this API key holds its quota of {limits.max_sessions_per_key} sessions "
+        f"(--max-sessions-per-key), each used in the last {limits.active_window_s:g} s: close "
+        "one (DELETE /v1/sessions/{id}) or retry once one has been idle that long"
+    )
+
+
+def server_full_message(limits: SessionLimits) -> str:
+    """The 429 when the server holds its limit and none of the sessions may go."""
+    others = ", or owned by other API keys" if limits.max_sessions_per_key else ""
+    return (
+        f"the server holds its limit of {limits.max_sessions} sessions "
+        f"(--max-sessions), each used in the last {limits.active_window_s:g} s{others}: "
+        "close a session or retry later"
+    )
+
+
+def budget_full_message(
+    limits: SessionLimits, what: str, extra: int, held_bytes: int, alone: bool
+) -> str:
+    """The 507 when `what` needs `extra` more bytes the budget cannot give: `alone` when the
+    session by itself would exceed it, else the store holds `held_bytes`, none of which may go."""
+    budget = limits.memory_budget_bytes
+    return (
+        f"{what} needs {extra} more bytes of session memory; the server's budget of "
+        f"{budget} bytes (--memory-budget-mb) "
+        + (
+            "is smaller than one session of that size"
+            if alone
+            else f"holds {held_bytes} bytes, of sessions that may not be evicted"
+        )
+        + ". Nothing was computed or changed: "
+        + ("close the session and start a smaller episode" if alone else "retry later")
+    )
+
+
 class InMemorySessionStore:
     """The store of one server process: an LRU-ordered dict."""
 
@@ -190,10 +238,12 @@ class InMemorySessionStore:
         await self.expire_idle()
         owner, quota = session.owner, self.limits.max_sessions_per_key
         if quota is not None and sum(s.owner == owner for s in self._sessions.values()) >= quota:
-            self._evict_or_refuse(owner, EvictionReason.KEY_QUOTA, self._quota_full(quota))
+            refusal = quota_full_message(self.limits)
+            self._evict_or_refuse(owner, EvictionReason.KEY_QUOTA, refusal)
         if len(self._sessions) >= self.limits.max_sessions:
-            self._evict_or_refuse(owner, EvictionReason.MAX_SESSIONS, self._server_full())
-        self._fit_budget(owner, session.memory_nbytes, None, "a new session")
+            refusal = server_full_message(self.limits)
+            self._evict_or_refuse(owner, EvictionReason.MAX_SESSIONS, refusal)
+        self._fit_budget(owner, session.memory_nbytes, None, NEW_SESSION)
         now = self._clock()
         stored = dataclasses.replace(session, created_at=now, last_used_at=now)
         self._put(stored)
@@ -210,8 +260,8 @@ class InMemorySessionStore:
         session = await self.get(session_id)
         if session is None:
             return  # gone: the commit finds it gone too
-        what = f"this step (the session would hold {nbytes} bytes)"
-        self._fit_budget(session.owner, nbytes - session.memory_nbytes, session_id, what)
+        extra = nbytes - session.memory_nbytes
+        self._fit_budget(session.owner, extra, session_id, step_needing(nbytes))
         self._put(dataclasses.replace(session, last_used_at=self._clock()))
 
     async def replace(self, session: Session) -> Session | None:
@@ -284,34 +334,10 @@ class InMemorySessionStore:
         victims = None if held + extra > budget else self._budget_victims(owner, extra, keep)
         if victims is None:
             alone = held + extra > budget
-            raise MemoryBudgetExceeded(
-                f"{what} needs {extra} more bytes of session memory; the server's budget of "
-                f"{budget} bytes (--memory-budget-mb) "
-                + (
-                    "is smaller than one session of that size"
-                    if alone
-                    else f"holds {self._memory_bytes} bytes, of sessions that may not be evicted"
-                )
-                + ". Nothing was computed or changed: "
-                + ("close the session and start a smaller episode" if alone else "retry later")
-            )
+            message = budget_full_message(self.limits, what, extra, self._memory_bytes, alone)
+            raise MemoryBudgetExceeded(message)
         for victim in victims:
             self._evict(victim, EvictionReason.MEMORY_BUDGET)
-
-    def _quota_full(self, quota: int) -> str:
-        return (
-            f"this API key holds its quota of {quota} sessions (--max-sessions-per-key), each "
-            f"used in the last {self.limits.active_window_s:g} s: close one "
-            "(DELETE /v1/sessions/{id}) or retry once one has been idle that long"
-        )
-
-    def _server_full(self) -> str:
-        others = ", or owned by other API keys" if self.limits.max_sessions_per_key else ""
-        return (
-            f"the server holds its limit of {self.limits.max_sessions} sessions "
-            f"(--max-sessions), each used in the last {self.limits.active_window_s:g} s{others}: "
-            "close a session or retry later"
-        )
 
     def _put(self, session: Session) -> None:
         old = self._sessions.pop(session.session_id, None)

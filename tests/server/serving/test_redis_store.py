@@ -1,6 +1,7 @@
 """The Redis session store against a real redis-server: a memory rebuilt by another replica from
 snapshot + logged frames equals the one the steps returned, a commit that lost its race raises
-`StaleStep`, the limits hold, and an unreachable Redis is a `StoreUnavailable`."""
+`StaleStep`, the limits hold on Redis's clock and through a server's act, and an unreachable
+Redis is a `StoreUnavailable`. The limits' rules, scenario by scenario, are in test_sessions."""
 
 from __future__ import annotations
 
@@ -15,12 +16,14 @@ import numpy as np
 import pytest
 import torch
 from support.redis_process import RedisProcess, running_redis
+from support.tiny_policy import tiny_loader, tiny_observation
 
 from taskanchor.policy import Policy, PolicyInput, load_policy
 from taskanchor.serving import EvictionReason, Session, SessionLimits, step_noise_seed
-from taskanchor.serving.errors import StoreUnavailable
+from taskanchor.serving.errors import MemoryBudgetExceeded, StoreUnavailable, TooManySessions
 from taskanchor.serving.redis_store import RedisSessionStore, memory_codec
-from taskanchor.serving.sessions import StaleStep, StepReply
+from taskanchor.serving.sessions import StaleStep, StepReply, StoreStats
+from taskanchor_client import codec
 
 from .conftest import INSTRUCTION, make_observation
 
@@ -147,23 +150,36 @@ def test_the_commit_that_lost_its_race_raises_stale_step(redis_server, policy):
     asyncio.run(scenario())
 
 
-def test_limits_hold_across_the_store(redis_server, policy):
+def test_limits_hold_in_redis_time(redis_server, policy):
+    """On Redis's own clock (TIME): active sessions are never evicted, the add is refused;
+    preparing a step marks a session active; idle keys expire and the sweep drops them."""
+
     async def scenario() -> None:
-        store = await _bound(_store(redis_server.url, policy, max_sessions=2), policy)
+        nbytes = policy.memory_nbytes(policy.new_memory())
+        window = {"active_window_s": 0.2}
+        store = await _bound(_store(redis_server.url, policy, max_sessions=2, **window), policy)
         ids = [f"{i:032x}" for i in range(3)]
-        for session_id in ids:
-            assert await store.add(_new_session(policy, session_id)) is not None
-        assert store.evictions == [(ids[0], EvictionReason.MAX_SESSIONS)]
-        assert await store.get(ids[0]) is None
-        assert (await store.stats()).sessions == 2
-        assert (await store.stats()).memory_bytes == 2 * policy.memory_nbytes(policy.new_memory())
-        assert await store.remove(ids[1]) is True and await store.remove(ids[1]) is False
+        for session_id in ids[:2]:
+            await store.add(_new_session(policy, session_id))
+        with pytest.raises(TooManySessions, match="limit of 2 sessions"):
+            await store.add(_new_session(policy, ids[2]))
+        time.sleep(0.3)  # both inactive now
+        await store.prepare_step(ids[0], nbytes)  # ids[0] steps: active again
+        await store.add(_new_session(policy, ids[2]))
+        assert store.evictions == [(ids[1], EvictionReason.MAX_SESSIONS)]
+        assert await store.get(ids[1]) is None and await store.get(ids[0]) is not None
+        assert await store.stats() == StoreStats(sessions=2, memory_bytes=2 * nbytes)
         await store.close()
 
-        nbytes = policy.memory_nbytes(policy.new_memory())
-        small = await _bound(_store(redis_server.url, policy, memory_budget_bytes=nbytes), policy)
+        small = await _bound(
+            _store(redis_server.url, policy, memory_budget_bytes=2 * nbytes, **window), policy
+        )
+        with pytest.raises(MemoryBudgetExceeded, match="may not be evicted"):
+            await small.add(_new_session(policy, "b" * 32))
+        time.sleep(0.3)
         await small.add(_new_session(policy, "b" * 32))
-        assert small.evictions == [(ids[2], EvictionReason.MEMORY_BUDGET)]
+        assert small.evictions == [(ids[0], EvictionReason.MEMORY_BUDGET)]
+        assert await small.remove(ids[2]) is True and await small.remove(ids[2]) is False
         await small.close()
 
         idle = await _bound(_store(redis_server.url, policy, idle_ttl_s=0.3), policy)
@@ -171,10 +187,35 @@ def test_limits_hold_across_the_store(redis_server, policy):
         time.sleep(0.5)
         assert await idle.get("c" * 32) is None  # Redis expired its keys
         assert await idle.expire_idle() == 2  # ...and the sweep drops both from the index
-        assert (await idle.stats()).sessions == 0
+        assert await idle.stats() == StoreStats(sessions=0, memory_bytes=0)
+        assert redis_server.client().keys("taskanchor:owned:*") == []
         await idle.close()
 
     asyncio.run(scenario())
+
+
+def test_a_redis_backed_server_refuses_a_step_beyond_the_budget_before_it(
+    redis_server, start_server, tiny_checkpoint
+):
+    """`act` prepares each step in Redis: the growth the record keeps predicts the next step's."""
+    # The reference path keeps one 64-byte frame a step: five frames fit, a sixth does not.
+    limits = SessionLimits(memory_budget_bytes=5 * 64 + 10)
+    loader = tiny_loader(tiny_checkpoint, memory_path="reference")
+    in_redis = {"session_store": redis_server.url, "snapshot_every": 2}
+    with start_server(loader=loader, sessions=limits, **in_redis) as live:
+        client, rng = live.client, np.random.default_rng(4)
+        sid = live.create(client, seed=1)
+        for step in range(5):
+            assert live.act(client, sid, step, tiny_observation(rng)).status_code == 200
+        forwards = live.batch_counts()[0]
+        refused = live.act(client, sid, 5, tiny_observation(rng))
+        assert refused.status_code == 507, refused.content
+        assert (
+            f"budget of {5 * 64 + 10} bytes" in codec.unpackb(refused.content)["error"]["message"]
+        )
+        assert live.batch_counts()[0] == forwards  # refused before the forward
+        session = live.session(client, sid)
+        assert (session["next_step"], session["memory_frames"]) == (5, 5)
 
 
 def test_an_unreachable_redis_is_a_store_unavailable(tmp_path: Path, policy):
