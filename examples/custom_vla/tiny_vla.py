@@ -60,7 +60,9 @@ class TinyVLA(nn.Module):
         state: torch.Tensor,
         actions: torch.Tensor,
         generator: torch.Generator | None = None,
+        samples: int = 1,
     ) -> torch.Tensor:
+        """A plain regression: this head samples nothing, so `generator` and `samples` go unused."""
         noise = torch.zeros_like(actions)
         return (self.sample_actions(X, prompts, state, noise) - actions).pow(2).mean()
 

@@ -82,3 +82,67 @@ def test_serve_refuses_a_factory_it_cannot_import_in_one_line(tmp_path):
     assert done.returncode == 1
     assert "cannot serve: cannot import 'nowhere'" in done.stderr
     assert "Traceback" not in done.stderr
+
+
+def _demonstrations(root: Path, episodes: int = 4, length: int = 60) -> Path:
+    """Episodes for the example's backbone: a block crossing the front camera, two milestones."""
+    from taskanchor_data import DatasetWriter
+
+    rng = np.random.default_rng(0)
+    names = ("x", "y", "z")
+    with DatasetWriter(
+        root, fps=10, robot_type="example", state_names=names, action_names=names
+    ) as writer:
+        for _ in range(episodes):
+            frames = []
+            for t in range(length):
+                image = np.full((32, 32, 3), 40, np.uint8)
+                image[12:20, t % 24 : t % 24 + 8] = (220, 60, 60)
+                m = 2 * t // length
+                frames.append(
+                    {
+                        "images": {"front": image},
+                        "state": rng.standard_normal(3).astype(np.float32),
+                        "action": np.array([t / length, m, 0.5], np.float32),
+                        "milestone": m,
+                        "num_milestones": 2,
+                        "coordinate": m / 2,
+                        "success": True,
+                    }
+                )
+            writer.add_episode(task="cross the table twice", frames=frames)
+    return root
+
+
+def test_taskanchor_train_trains_the_adapter_of_the_example_and_the_checkpoint_serves(
+    tmp_path, on_path
+):
+    import json
+
+    from safetensors.torch import load_file
+
+    from taskanchor.policy import PolicyInput, load_policy
+
+    data, out = _demonstrations(tmp_path / "demos"), tmp_path / "run"
+    argv = [sys.executable, "-m", "taskanchor_train.cli", "--recipe", "quick"]
+    argv += ["--policy", "tiny_vla:build", "--data", str(data), "--out", str(out)]
+    env = {**os.environ, "PYTHONPATH": str(EXAMPLE)}
+    done = subprocess.run([*argv, "--no-progress"], env=env, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr[-3000:]
+    config = json.loads((out / "config.json").read_text())
+    assert (config["policy"], config["backbone"]) == ("tiny_vla:build", None)
+    assert config["training"]["recipe"] == "quick"
+    assert not any(k.startswith("backbone.") for k in load_file(str(out / "model.safetensors")))
+    log = [json.loads(line) for line in (out / "train_log.jsonl").read_text().splitlines()]
+    assert log[-1]["val_coord_loss"] < log[0]["val_coord_loss"]  # the adapter learned p*
+    policy = load_policy(out)
+    assert policy.metadata.trained and policy.metadata.instructions == ("cross the table twice",)
+    request = PolicyInput(
+        images={"front": np.full((32, 32, 3), 40, np.uint8)},
+        state=np.zeros(3, np.float32),
+        instruction="cross the table twice",
+        memory=policy.new_memory(),
+        noise_seed=0,
+    )
+    (reply,) = policy.act_batch([request])
+    assert reply.actions.shape == (16, 3) and 0 < reply.coordinate < 1

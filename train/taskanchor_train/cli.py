@@ -57,6 +57,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--variant", choices=[v.value for v in Variant], help="override the recipe's variant"
     )
+    parser.add_argument(
+        "--policy",
+        metavar="MODULE:FACTORY",
+        help="your own VLA (docs/bring-your-own-vla.md): train its adapter alone, stage 2 with the "
+        "backbone frozen; the recipe gives the stage-2 values",
+    )
     for field, kind, help_text in OVERRIDES:
         flag = "--" + field.replace("_", "-")
         parser.add_argument(flag, type=kind, dest=field, help=f"override {help_text}")
@@ -87,16 +93,29 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error("--data and --out are required unless --dry-run")
     if args.pretrained and chosen.config.stage2_steps == 0:
         parser.error("--pretrained skips stage 1 and --stage2-steps is 0: nothing to train")
+    if args.policy and (args.pretrained or chosen.variant is not Variant.TASKANCHOR):
+        parser.error("--policy trains a TaskAnchor adapter on your backbone: no --pretrained")
     return _train(args, chosen, record)
 
 
 def _train(args: argparse.Namespace, chosen: Recipe, record: dict) -> int:
     import torch
 
-    from taskanchor_train.pipeline import train
+    from taskanchor_train.pipeline import train, train_adapter
 
     if args.threads:
         torch.set_num_threads(args.threads)
+    if args.policy:
+        result = train_adapter(
+            args.data,
+            args.policy,
+            args.out,
+            config=chosen.config,
+            progress=not args.no_progress,
+            record=record,
+        )
+        print(json.dumps({"out": str(result.out), "final": result.log[-1]}, indent=2))
+        return 0
     result = train(
         args.data,
         chosen.variant,

@@ -6,12 +6,12 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from taskanchor.backbone import SmallVLA
+from taskanchor.backbone import Backbone
 
 
 @torch.inference_mode()
 def encode_all(
-    backbone: SmallVLA, images: np.ndarray, batch_size: int = 256, progress: bool = True
+    backbone: Backbone, images: np.ndarray, batch_size: int = 256, progress: bool = True
 ) -> torch.Tensor:
     """images: (N, V, H, W, 3) uint8  ->  X: (N, T, d_b) float16 (half the memory; exact enough
     for features that are cast back to float32 per batch)."""

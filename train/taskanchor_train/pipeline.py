@@ -13,6 +13,7 @@ add the twins' loss (twins.py) to stage 2's.
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import time
 from collections.abc import Sequence
@@ -35,6 +36,7 @@ from taskanchor.policy import (
     save_checkpoint,
     small_adapter_config,
 )
+from taskanchor.policy.plugin import plugin_policy
 from taskanchor_train.batches import sample_episode_steps, sample_frames
 from taskanchor_train.config import TrainConfig
 from taskanchor_train.data import DemoData, concatenate, load_demos
@@ -157,6 +159,50 @@ def train(
         wall_s=wall, pretrained=str(pretrained) if pretrained else None, final=log[-1]
     )
     save_checkpoint(policy.eval(), out, training=provenance)
+    return TrainResult(policy=policy.eval(), out=out, log=log, wall_s=wall)
+
+
+def train_adapter(
+    data_dir: Path | Sequence[Path],
+    factory: str,
+    out: Path,
+    config: TrainConfig | None = None,
+    progress: bool = True,
+    record: dict[str, Any] | None = None,
+) -> TrainResult:
+    """Stage 2 alone on a lab's own backbone (`module:factory`, docs/bring-your-own-vla.md):
+    the backbone stays as it is; the adapter learns from the backbone's own action loss and the
+    coordinate loss. The checkpoint names the factory and holds the adapter and normalisation."""
+    config = config or TrainConfig()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / LOG_FILE).unlink(missing_ok=True)
+    torch.manual_seed(config.seed)
+    policy = plugin_policy(factory, trained=True)
+    spec = policy.backbone.spec
+    data_dirs = [Path(data_dir)] if isinstance(data_dir, str | Path) else list(data_dir)
+    wall: dict[str, float] = {}
+    t = time.perf_counter()
+    parts = [
+        load_demos(root, spec.cameras, spec.horizon, config.frame_stride, progress)
+        for root in data_dirs
+    ]
+    data = concatenate(parts)
+    wall["load_data"] = time.perf_counter() - t
+    policy.metadata = dataclasses.replace(policy.metadata, instructions=data.instructions)
+    policy.normalizer.fit(torch.from_numpy(data.state), torch.from_numpy(data.chunks))
+    train_ids, val_ids = data.split(config.val_fraction, config.seed)
+    t = time.perf_counter()
+    features = encode_all(policy.backbone, data.images, progress=progress)
+    wall["encode_features"] = time.perf_counter() - t
+    t = time.perf_counter()
+    val = val_ids if len(val_ids) else train_ids
+    log = _stage2(policy, data, features, train_ids, val, config, out, progress, True)
+    wall["stage2"] = time.perf_counter() - t
+    wall["total"] = sum(wall.values())
+    provenance = _provenance(data_dirs, data, config, "stage 2 (adapter)", record)
+    provenance.update(wall_s=wall, final=log[-1])
+    save_checkpoint(policy.eval(), out, training=provenance, factory=factory)
     return TrainResult(policy=policy.eval(), out=out, log=log, wall_s=wall)
 
 
@@ -288,10 +334,16 @@ def _stage2(
     config: TrainConfig,
     out: Path,
     progress: bool,
+    frozen_backbone: bool = False,
 ) -> list[dict[str, float]]:
+    """`frozen_backbone`: only the adapter learns (a lab's own VLA, left as it is)."""
     backbone, adapter, variant = policy.backbone, policy.adapter, policy.variant
-    backbone.encoder.requires_grad_(False)  # frozen visual encoder: its features are cached
-    downstream = [*backbone.fusion.parameters(), *backbone.action_head.parameters()]
+    if frozen_backbone:
+        backbone.requires_grad_(False)
+        downstream: list[torch.nn.Parameter] = []
+    else:
+        backbone.encoder.requires_grad_(False)  # frozen visual encoder: its features are cached
+        downstream = [*backbone.fusion.parameters(), *backbone.action_head.parameters()]
     batches = _Batches(data, policy)
     rng, generator = (
         np.random.default_rng(config.seed + 1),
@@ -363,7 +415,7 @@ def _stage2(
         return losses(sample(rng, train_ids), train=True)
 
     val_batch = sample(np.random.default_rng(12345), val_ids) if len(val_ids) else None
-    modules = [m for m in (backbone, adapter) if m is not None]
+    modules = [m for m in (None if frozen_backbone else backbone, adapter) if m is not None]
 
     @torch.no_grad()
     def validate() -> dict[str, float]:

@@ -58,6 +58,9 @@ class Backbone(Protocol):
         state: torch.Tensor,
         actions: torch.Tensor,
         generator: torch.Generator | None = None,
+        samples: int = 1,
     ) -> torch.Tensor:
-        """The backbone's native action loss for normalized action chunks (B, H, A)."""
+        """The backbone's native action loss for normalized action chunks (B, H, A), from
+        `generator`'s draws (`samples` of them per chunk, for a sampling loss such as flow
+        matching); what stage 2 trains the adapter with."""
         ...

@@ -1,5 +1,9 @@
 """Policy checkpoints: `config.json` plus `model.safetensors` in one folder. Never pickle.
 
+A checkpoint of a lab's own backbone (`taskanchor serve --policy module:factory`) names the
+factory in `policy` instead of a `backbone` config, and holds only what training changed: the
+adapter and the normalisation; the factory brings the backbone's weights.
+
 The shipped default policy lives in `taskanchor/checkpoints/default/`. Until a trained one is
 committed there, `load_policy("default")` builds a randomly initialised model of the same
 architecture and says so in its metadata (`trained: false`).
@@ -18,7 +22,8 @@ from safetensors.torch import load_file, save_file
 from taskanchor import __version__
 from taskanchor.adapter import AdapterConfig, TaskAnchorAdapter
 from taskanchor.backbone import BackboneConfig, SmallVLA
-from taskanchor.policy.interface import CameraSpec, PolicyMetadata
+from taskanchor.policy.interface import EXECUTION, CameraSpec, PolicyMetadata
+from taskanchor.policy.plugin import plugin_policy
 from taskanchor.policy.variants import Variant
 from taskanchor.policy.vla_policy import VLAPolicy
 
@@ -29,7 +34,6 @@ DEFAULT_DIR = Path(__file__).resolve().parent.parent / "checkpoints" / "default"
 RANDOM_DESCRIPTION = (
     "randomly initialised TaskAnchor policy: no trained default checkpoint installed"
 )
-EXECUTION = {"prediction": 20, "execution": 10, "replanning": 10}  # docs/method.md section 6
 
 
 class CheckpointError(ValueError):
@@ -80,8 +84,12 @@ def build_policy(
 
 
 def save_checkpoint(
-    policy: VLAPolicy, directory: Path, training: dict[str, Any] | None = None
+    policy: VLAPolicy,
+    directory: Path,
+    training: dict[str, Any] | None = None,
+    factory: str | None = None,
 ) -> None:
+    """`factory`: the backbone is that `module:factory`'s, and its weights are not saved."""
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     meta = policy.metadata
@@ -94,13 +102,18 @@ def save_checkpoint(
         "trained": meta.trained,
         "description": meta.description,
         "instructions": list(meta.instructions),
-        "backbone": policy.backbone.config.to_dict(),
+        "backbone": None if factory else policy.backbone.config.to_dict(),
+        "policy": factory,
         "adapter": None if policy.adapter is None else policy.adapter.config.to_dict(),
         "execution": EXECUTION,
         "training": training or {},
     }
     (directory / CONFIG_FILE).write_text(json.dumps(config, indent=2) + "\n")
-    state = {k: v.detach().cpu().contiguous() for k, v in policy.state_dict().items()}
+    state = {
+        k: v.detach().cpu().contiguous()
+        for k, v in policy.state_dict().items()
+        if not (factory and k.startswith("backbone."))
+    }
     save_file(state, str(directory / WEIGHTS_FILE), metadata={"format": FORMAT})
 
 
@@ -111,21 +124,13 @@ def load_checkpoint(
 ) -> VLAPolicy:
     directory = Path(directory)
     config = read_config(directory)
-    variant = Variant(config["variant"])
-    backbone = BackboneConfig.from_dict(config["backbone"])
-    adapter = None if config["adapter"] is None else AdapterConfig.from_dict(config["adapter"])
-    policy = build_policy(
-        variant,
-        backbone,
-        adapter,
-        instructions=config["instructions"],
-        trained=config["trained"],
-        description=config["description"],
-        model_name=config["model_name"],
-        memory_path=memory_path,
-    )
+    policy = _policy_of(config, memory_path)
     weights = load_file(str(directory / WEIGHTS_FILE))
-    expected = policy.state_dict()
+    expected = {
+        k: v
+        for k, v in policy.state_dict().items()
+        if not (config.get("policy") and k.startswith("backbone."))
+    }
     missing, unexpected = expected.keys() - weights.keys(), weights.keys() - expected.keys()
     if missing or unexpected:
         raise CheckpointError(
@@ -135,8 +140,26 @@ def load_checkpoint(
         if tensor.shape != expected[key].shape:
             shapes = f"{tuple(tensor.shape)}, expected {tuple(expected[key].shape)}"
             raise CheckpointError(f"{directory}: {key} has shape {shapes}")
-    policy.load_state_dict(weights)
+    policy.load_state_dict(weights, strict=not config.get("policy"))
     return policy.to(device).eval()
+
+
+def _policy_of(config: dict[str, Any], memory_path: str) -> VLAPolicy:
+    """The untrained policy a checkpoint's weights load into."""
+    if config.get("policy"):
+        instructions = tuple(config["instructions"])
+        return plugin_policy(config["policy"], memory_path, trained=True, instructions=instructions)
+    adapter = None if config["adapter"] is None else AdapterConfig.from_dict(config["adapter"])
+    return build_policy(
+        Variant(config["variant"]),
+        BackboneConfig.from_dict(config["backbone"]),
+        adapter,
+        instructions=config["instructions"],
+        trained=config["trained"],
+        description=config["description"],
+        model_name=config["model_name"],
+        memory_path=memory_path,
+    )
 
 
 def read_config(directory: Path) -> dict[str, Any]:

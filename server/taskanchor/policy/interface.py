@@ -11,6 +11,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 PROTOCOL_VERSION = "1"
+EXECUTION = {"prediction": 20, "execution": 10, "replanning": 10}  # docs/method.md section 6
 
 
 def step_noise_seed(seed: int, step: int) -> int:

@@ -3,7 +3,8 @@
 The factory takes no arguments and returns an object with the members of
 `taskanchor.backbone.Backbone`. The adapter attached to it is the paper-size preset whose token
 width and layout match the backbone's (`xvla`, `pi05`), else the small adapter at the
-backbone's width. Its weights start untrained, and the policy's metadata says so.
+backbone's width. It starts untrained, and the policy's metadata says so, until
+`taskanchor-train --policy` trains it and a checkpoint keeps it.
 """
 
 from __future__ import annotations
@@ -14,8 +15,7 @@ from collections.abc import Callable
 from taskanchor import __version__
 from taskanchor.adapter import PRESETS, AdapterConfig, TaskAnchorAdapter
 from taskanchor.backbone.interface import Backbone
-from taskanchor.policy.checkpoint import EXECUTION
-from taskanchor.policy.interface import CameraSpec, PolicyMetadata
+from taskanchor.policy.interface import EXECUTION, CameraSpec, PolicyMetadata
 from taskanchor.policy.variants import Variant
 from taskanchor.policy.vla_policy import VLAPolicy
 
@@ -59,7 +59,15 @@ def adapter_for(backbone: Backbone) -> AdapterConfig:
     )
 
 
-def plugin_policy(reference: str, memory_path: str = "serving", device: str = "cpu") -> VLAPolicy:
+def plugin_policy(
+    reference: str,
+    memory_path: str = "serving",
+    device: str = "cpu",
+    trained: bool = False,
+    instructions: tuple[str, ...] = (),
+) -> VLAPolicy:
+    """The factory's backbone with an adapter: untrained, or to load a checkpoint's adapter
+    into (`trained`, with the instructions it was trained on)."""
     backbone = load_factory(reference)()
     missing = [m for m in MEMBERS if not hasattr(backbone, m)]
     if missing:
@@ -72,15 +80,15 @@ def plugin_policy(reference: str, memory_path: str = "serving", device: str = "c
         model_name=reference,
         model_version=__version__,
         variant=Variant.TASKANCHOR.value,
-        trained=False,
-        description=f"{reference} with an untrained TaskAnchor adapter",
+        trained=trained,
+        description=f"{reference} with a{'' if trained else 'n untrained'} TaskAnchor adapter",
         action_dim=spec.action_dim,
         state_dim=spec.state_dim,
         prediction_horizon=spec.horizon,
         execution_horizon=EXECUTION["execution"],
         replanning_horizon=EXECUTION["replanning"],
         cameras=tuple(CameraSpec(c, spec.image_size, spec.image_size) for c in spec.cameras),
-        instructions=(),
+        instructions=instructions,
     )
     policy = VLAPolicy(backbone, adapter, Variant.TASKANCHOR, metadata, memory_path)
     return policy.to(device).eval()
