@@ -7,6 +7,7 @@ from prometheus_client import CONTENT_TYPE_LATEST as CONTENT_TYPE
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest
 
 from taskanchor.serving.sessions import EvictionReason, StoreStats
+from taskanchor.serving.telemetry import Telemetry
 
 # Stages of an act call, in the order they happen; the names of `timing_ms` in the reply, plus
 # encode_reply (measured after the reply was built, so only here).
@@ -14,12 +15,15 @@ STAGES = ("decode", "queue", "encode", "adapter", "action_head", "infer", "encod
 CLIENT_CLOSED = "client_closed"  # the status of a request whose client left before its reply
 _SECONDS = (0.0005, 0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0)
 _BATCH_SIZES = (1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64, 128)
+# The act calls of each transport: what the dashboard's per-transport rates and latencies count.
+ACT_ENDPOINTS = frozenset({"/v1/sessions/{session_id}/act", "/act", "Act", "StreamAct", "/openpi"})
 
 __all__ = ["CLIENT_CLOSED", "CONTENT_TYPE", "STAGES", "ServerMetrics"]
 
 
 class ServerMetrics:
     def __init__(self) -> None:
+        self.recent = Telemetry()  # the last minute, for the dashboard
         self.registry = CollectorRegistry()
         r = self.registry
         self.requests = Counter(
@@ -76,16 +80,21 @@ class ServerMetrics:
     def observe_request(self, transport: str, endpoint: str, status: str, seconds: float) -> None:
         self.requests.labels(transport, endpoint, status).inc()
         self.request_seconds.labels(transport, endpoint).observe(seconds)
+        if endpoint in ACT_ENDPOINTS:
+            self.recent.requests.add(transport, seconds * 1000.0)
 
     def observe_stages(self, timing_ms: dict[str, float]) -> None:
         for stage, ms in timing_ms.items():
             self.stage_seconds.labels(stage).observe(ms / 1000.0)
+            self.recent.stages.add(stage, ms)
 
     def observe_batch(self, size: int) -> None:
         self.batch_size.observe(size)
+        self.recent.batches.add("", size)
 
     def observe_eviction(self, session_id: str, reason: EvictionReason) -> None:
         self.sessions_evicted.labels(reason.value).inc()
+        self.recent.forget(session_id)
 
     def observe_store(self, stats: StoreStats) -> None:
         self.active_sessions.set(stats.sessions)

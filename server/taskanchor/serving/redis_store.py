@@ -456,6 +456,20 @@ class RedisSessionStore:
                 )
         return StoreStats(sessions=int(sessions), memory_bytes=int(total or 0))
 
+    async def sessions(self, owner: str | None, limit: int) -> list[Session]:
+        """From the owner's index and the records alone: the memories are not read."""
+        with self._reachable():
+            ids = await self._redis.zrevrange(f"{PREFIX}:owned:{_owner(owner)}", 0, limit - 1)
+            async with self._redis.pipeline(transaction=False) as pipe:
+                for session_id in ids:
+                    pipe.hgetall(session_keys(session_id.decode())[0])
+                records = await pipe.execute()
+        return [
+            _session(session_id.decode(), fields, None)
+            for session_id, fields in zip(ids, records, strict=True)
+            if fields  # expired since the index was read
+        ]
+
     # ---- the pieces ---------------------------------------------------------------------------
 
     def _common_args(self) -> list[str | int]:

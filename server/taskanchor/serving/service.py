@@ -19,6 +19,7 @@ import weakref
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -47,6 +48,7 @@ log = logging.getLogger(__name__)
 
 PolicyLoader = Callable[[], Policy]
 _INFER_STAGES = ("encode", "adapter", "action_head")
+DASHBOARD_SESSIONS = 200  # the most sessions the dashboard lists, the most recently used
 
 
 @dataclass(frozen=True)
@@ -154,6 +156,7 @@ class PolicyService:
         session = await self._owned(check_session_id(session_id), caller)
         if await self._store.remove(session.session_id):
             self.metrics.sessions_closed.inc()
+        self.metrics.recent.forget(session.session_id)
         await self._observe_store()
 
     async def expire_idle_sessions(self) -> int:
@@ -255,7 +258,39 @@ class PolicyService:
             raise SessionNotFound()
         self.metrics.sessions_used.labels("computed").inc()
         self.metrics.observe_stages(timing_ms)
+        if output.coordinate is not None:
+            self.metrics.recent.coordinate(session.session_id, output.coordinate)
         return reply
+
+    # ---- the dashboard ------------------------------------------------------------------------
+
+    async def dashboard(self, caller: Caller) -> dict[str, Any]:
+        """The policy, the caller's open sessions (most recently used first) and the server's
+        last minute: what `GET /` shows."""
+        if not self.ready:
+            return {"ready": False, "policy": None, "sessions": [], "server": self._recent()}
+        now = time.time()
+        sessions = await self._store.sessions(caller, DASHBOARD_SESSIONS)
+        return {
+            "ready": True,
+            "policy": self.metadata.to_dict(),
+            "sessions": [
+                {
+                    "id": s.session_id[:8],
+                    "instruction": s.instruction,
+                    "step": s.next_step,
+                    "memory_frames": s.memory_frames,
+                    "coordinate": s.last_coordinate,
+                    "trace": self.metrics.recent.trace(s.session_id),
+                    "idle_s": max(0.0, now - s.last_used_at),
+                }
+                for s in sessions
+            ],
+            "server": self._recent(),
+        }
+
+    def _recent(self) -> dict[str, Any]:
+        return self.metrics.recent.summary()
 
     # ---- helpers ------------------------------------------------------------------------------
 

@@ -15,6 +15,7 @@ sessions are evicted; an active session is never evicted, the new request is ref
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import time
 from collections import OrderedDict
 from collections.abc import Callable, Iterator, Mapping
@@ -159,6 +160,11 @@ class SessionStore(Protocol):
 
     async def stats(self) -> StoreStats: ...
 
+    async def sessions(self, owner: str | None, limit: int) -> list[Session]:
+        """`owner`'s open sessions, the most recently used first, at most `limit`, for showing
+        (their `memory` may be left out)."""
+        ...
+
 
 # ---- the refusals, worded once: a client reads the same message from every store -------------
 
@@ -295,6 +301,11 @@ class InMemorySessionStore:
 
     async def stats(self) -> StoreStats:
         return StoreStats(sessions=len(self._sessions), memory_bytes=self._memory_bytes)
+
+    async def sessions(self, owner: str | None, limit: int) -> list[Session]:
+        await self.expire_idle()
+        mine = (s for s in reversed(self._sessions.values()) if s.owner == owner)
+        return list(itertools.islice(mine, limit))
 
     # ---- the eviction rules -------------------------------------------------------------------
 

@@ -346,3 +346,19 @@ def test_evictions_are_counted_in_the_metrics(start_server):
     assert 'taskanchor_sessions_evicted_total{reason="max_sessions"} 1.0' in metrics
     assert "taskanchor_sessions_created_total 3.0" in metrics
     assert "taskanchor_active_sessions 2.0" in metrics
+
+
+def test_a_callers_sessions_are_listed_most_recent_first(backend):
+    async def scenario(store, clock, evicted):
+        for name, owner in (("a", "k1"), ("b", "k2"), ("c", "k1")):
+            await store.add(dataclasses.replace(_session(name), owner=owner))
+            clock.now += 1
+        a = await store.get("a")
+        await store.replace(dataclasses.replace(a, next_step=1))  # a is now the most recent
+        listed = await store.sessions("k1", 10)
+        assert [(s.session_id, s.next_step) for s in listed] == [("a", 1), ("c", 0)]
+        assert [s.session_id for s in await store.sessions("k1", 1)] == ["a"]
+        assert [s.session_id for s in await store.sessions("k2", 10)] == ["b"]
+        assert await store.sessions(None, 10) == []
+
+    _run(backend, scenario)

@@ -15,7 +15,7 @@ from typing import Any
 import swagger_ui_bundle
 from fastapi import FastAPI, Request, Response
 from fastapi.openapi.docs import get_swagger_ui_html
-from fastapi.responses import FileResponse, JSONResponse
+from fastapi.responses import FileResponse, HTMLResponse, JSONResponse
 from starlette.exceptions import HTTPException
 from starlette.requests import ClientDisconnect
 from starlette.routing import Match
@@ -64,6 +64,7 @@ _ERRORS = {
 _OUTCOME = "taskanchor.outcome"  # scope key: an outcome that has no HTTP status
 DOCS_ASSETS = Path(swagger_ui_bundle.swagger_ui_path)  # Swagger UI, served from the package
 _ASSETS = ("swagger-ui-bundle.js", "swagger-ui.css", "favicon-32x32.png")
+DASHBOARD_PAGE = (Path(__file__).parents[1] / "dashboard.html").read_text()
 
 
 def _both_encodings(model: type) -> dict[str, Any]:
@@ -217,6 +218,8 @@ class HttpFrontend:
             return FileResponse(DOCS_ASSETS / name)
 
         app.add_api_route("/openapi.json", openapi, methods=["GET"], include_in_schema=False)
+        app.add_api_route("/", self.dashboard_page, methods=["GET"], include_in_schema=False)
+        app.add_api_route("/v1/dashboard", self.dashboard, methods=["GET"], include_in_schema=False)
         app.add_api_route("/docs", docs, methods=["GET"], include_in_schema=False)
         app.add_api_route("/docs/{name}", asset, methods=["GET"], include_in_schema=False)
 
@@ -234,6 +237,15 @@ class HttpFrontend:
     async def metrics(self) -> Response:
         """Prometheus metrics: requests, stage latencies, batch sizes, sessions."""
         return Response(self.service.metrics.render(), media_type=METRICS_CONTENT_TYPE)
+
+    async def dashboard_page(self) -> Response:
+        """The live dashboard: a page of its own that reads /v1/dashboard (no data in it, so it
+        loads without a key and asks for one when the server wants it)."""
+        return HTMLResponse(DASHBOARD_PAGE)
+
+    async def dashboard(self, request: Request) -> Response:
+        """What the dashboard shows, for the caller's key: JSON."""
+        return JSONResponse(await self.service.dashboard(self._caller(request)))
 
     async def metadata(self, request: Request) -> Response:
         """What the model is and what an observation must hold."""
