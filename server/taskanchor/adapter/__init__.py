@@ -1,7 +1,7 @@
 """The TaskAnchor adapter (docs/method.md section 2): CA-TTT blocks, memory, coordinate head,
 prompt."""
 
-from taskanchor.adapter.config import PRESETS, AdapterConfig, VisualLayout, preset
+from taskanchor.adapter.config import PRESETS, AdapterConfig, VisualLayout, preset, small
 from taskanchor.adapter.memory import HistoryBatch, MemoryBank, RunningSums, SumsBatch
 from taskanchor.adapter.model import AdapterOutput, Memory, TaskAnchorAdapter
 from taskanchor.adapter.params import parameter_table
@@ -24,4 +24,5 @@ __all__ = [
     "parameter_table",
     "parse_prompt",
     "preset",
+    "small",
 ]

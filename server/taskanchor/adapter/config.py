@@ -110,6 +110,20 @@ PRESETS: dict[str, AdapterConfig] = {
 }
 
 
+def small(d_b: int, layout: VisualLayout) -> AdapterConfig:
+    """The paper's design at a width that trains on a CPU, for a backbone of `d_b`-wide tokens
+    laid out as `layout` (the small default policy, and any backbone no preset fits)."""
+    return AdapterConfig(
+        d_b=d_b,
+        layout=layout,
+        width=128,
+        depth=4,
+        heads=4,
+        history_grid=min(4, layout.grid),
+        max_views=layout.num_views,
+    )
+
+
 def preset(name: str) -> AdapterConfig:
     """The paper-size adapter for a named backbone interface."""
     try:

@@ -20,7 +20,7 @@ import torch
 from safetensors.torch import load_file, save_file
 
 from taskanchor import __version__
-from taskanchor.adapter import AdapterConfig, TaskAnchorAdapter
+from taskanchor.adapter import AdapterConfig, TaskAnchorAdapter, small
 from taskanchor.backbone import BackboneConfig, SmallVLA
 from taskanchor.policy.interface import EXECUTION, CameraSpec, PolicyMetadata
 from taskanchor.policy.plugin import plugin_policy
@@ -42,15 +42,7 @@ class CheckpointError(ValueError):
 
 def small_adapter_config(backbone: BackboneConfig) -> AdapterConfig:
     """The adapter of the small policy: the paper's design at a width that trains on a CPU."""
-    return AdapterConfig(
-        d_b=backbone.d_b,
-        layout=backbone.layout,
-        width=128,
-        depth=4,
-        heads=4,
-        history_grid=4,
-        max_views=len(backbone.cameras),
-    )
+    return small(backbone.d_b, backbone.layout)
 
 
 def build_policy(

@@ -13,7 +13,7 @@ import importlib
 from collections.abc import Callable
 
 from taskanchor import __version__
-from taskanchor.adapter import PRESETS, AdapterConfig, TaskAnchorAdapter
+from taskanchor.adapter import PRESETS, AdapterConfig, TaskAnchorAdapter, small
 from taskanchor.backbone.interface import Backbone
 from taskanchor.policy.interface import EXECUTION, CameraSpec, PolicyMetadata
 from taskanchor.policy.variants import Variant
@@ -48,15 +48,7 @@ def adapter_for(backbone: Backbone) -> AdapterConfig:
     for config in PRESETS.values():
         if (config.d_b, config.layout) == (backbone.d_b, backbone.layout):
             return config
-    return AdapterConfig(
-        d_b=backbone.d_b,
-        layout=backbone.layout,
-        width=128,
-        depth=4,
-        heads=4,
-        history_grid=min(4, backbone.layout.grid),
-        max_views=backbone.layout.num_views,
-    )
+    return small(backbone.d_b, backbone.layout)
 
 
 def plugin_policy(
