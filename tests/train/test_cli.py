@@ -67,6 +67,8 @@ def test_every_suite_variant_is_a_recipe_with_the_defaults_budget():
         (["--recipe", "reactive", "--twin-weight", "1"], "twins' loss needs a coordinate"),
         (["--recipe", "default", "--pretrained", "x", "--stage2-steps", "0"], "nothing to"),
         (["--recipe", "default", "--pose-steps", "-1"], "pose_steps"),
+        (["--recipe", "default", "--save-every", "0"], "--save-every must be >= 1"),
+        (["--recipe", "default", "--resume", "elsewhere"], "--out must be the same"),
         (["--recipe", "default"], "--data and --out are required"),
     ],
 )

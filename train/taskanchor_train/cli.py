@@ -3,20 +3,28 @@
     taskanchor-train --recipe default --data data/demos --stage2-steps 0 --out runs/base
     taskanchor-train --recipe default --data data/demos --pretrained runs/base/stage1 --out runs/ta
     taskanchor-train --recipe default --dry-run        # the recipe's values, nothing trained
+    taskanchor-train --recipe default --data data/demos --out runs/ta --resume runs/ta
 
-Exit status: 0 done; 2 bad arguments (one line on stderr says which and why).
+The last continues the interrupted run in runs/ta (resume.py): the same command plus --resume.
+
+Exit status: 0 done, or the run to resume had finished (it says so); 2 bad arguments or a run
+that cannot be resumed (one line on stderr says which and why); 130 or 143: SIGINT or SIGTERM
+stopped the run after an update, its state saved (the message says how to resume).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 
 from taskanchor.policy import Variant
+from taskanchor.policy.checkpoint import CheckpointError
 from taskanchor_train.recipes import RECIPE_VERSION, RECIPES, Recipe, recipe
+from taskanchor_train.resume import SAVE_EVERY, Interrupted, ResumeError, RunFinished
 
 PROG = "taskanchor-train"
 
@@ -69,12 +77,28 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--dry-run", action="store_true", help="print the recipe's values as JSON and exit"
     )
+    parser.add_argument(
+        "--resume",
+        type=Path,
+        metavar="RUN",
+        help="continue the interrupted run in the folder RUN (its --out), given the command "
+        "that started it",
+    )
+    parser.add_argument(
+        "--save-every",
+        type=int,
+        default=SAVE_EVERY,
+        metavar="N",
+        help="updates between two saves of the resumable training state, which is also saved "
+        "at each stage's end and on SIGINT or SIGTERM (default: %(default)s)",
+    )
     parser.add_argument("--threads", type=int, help="torch threads (default: torch's choice)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
     args = parser.parse_args(argv)
     overrides = {f: getattr(args, f) for f, _, _ in OVERRIDES if getattr(args, f) is not None}
@@ -89,13 +113,30 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     # The checkpoint records the full values itself (its config, variant and backbone).
     record = {"recipe": chosen.name, "recipe_version": RECIPE_VERSION, "overrides": overrides}
+    if args.resume and args.out and args.out.resolve() != args.resume.resolve():
+        parser.error(
+            f"--resume {args.resume} continues that run: --out must be the same or left out"
+        )
+    args.out = args.out or args.resume
+    if args.save_every < 1:
+        parser.error("--save-every must be >= 1")
     if not args.data or args.out is None:
         parser.error("--data and --out are required unless --dry-run")
     if args.pretrained and chosen.config.stage2_steps == 0:
         parser.error("--pretrained skips stage 1 and --stage2-steps is 0: nothing to train")
     if args.policy and (args.pretrained or chosen.variant is not Variant.TASKANCHOR):
         parser.error("--policy trains a TaskAnchor adapter on your backbone: no --pretrained")
-    return _train(args, chosen, record)
+    try:
+        return _train(args, chosen, record)
+    except (ResumeError, CheckpointError) as error:
+        parser.error(str(error))
+    except RunFinished as finished:
+        print(f"{PROG}: {finished}", file=sys.stderr)
+        return 0
+    except Interrupted as stop:
+        again = argv if args.resume else [*argv, "--resume", str(args.out)]
+        print(f"{PROG}: {stop}. Resume with: {shlex.join([PROG, *again])}", file=sys.stderr)
+        return 128 + stop.signum
 
 
 def _train(args: argparse.Namespace, chosen: Recipe, record: dict) -> int:
@@ -113,6 +154,8 @@ def _train(args: argparse.Namespace, chosen: Recipe, record: dict) -> int:
             config=chosen.config,
             progress=not args.no_progress,
             record=record,
+            resume=args.resume is not None,
+            save_every=args.save_every,
         )
         print(json.dumps({"out": str(result.out), "final": result.log[-1]}, indent=2))
         return 0
@@ -125,6 +168,8 @@ def _train(args: argparse.Namespace, chosen: Recipe, record: dict) -> int:
         progress=not args.no_progress,
         backbone=None if args.pretrained else chosen.backbone,
         record=record,
+        resume=args.resume is not None,
+        save_every=args.save_every,
     )
     summary = {"out": str(result.out), "wall_s": result.wall_s, "final": result.log[-1]}
     print(json.dumps(summary, indent=2))

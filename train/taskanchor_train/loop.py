@@ -1,18 +1,18 @@
 """The optimisation loop shared by every stage: AdamW (0.9, 0.95), gradient-norm clip 1.0,
-linear warm-up then cosine decay, a progress bar, and periodic loss logs (stdout and JSONL)."""
+linear warm-up then cosine decay, a progress bar, periodic loss logs (stdout and JSONL), and the
+run's resumable state saved between updates (resume.py)."""
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from collections.abc import Callable, Iterable
-from pathlib import Path
 
 import torch
 from tqdm import tqdm
 
 from taskanchor_train.config import TrainConfig
+from taskanchor_train.resume import Carry, Run
 
 StepFn = Callable[[int], dict[str, torch.Tensor]]  # step -> losses; "loss" is minimised
 UPDATE = "update"  # each update runs in a profiler range named "STAGE update"
@@ -31,11 +31,13 @@ def optimise(
     steps: int,
     config: TrainConfig,
     stage: str,
-    log_path: Path | None = None,
+    run: Run,
+    carry: Carry,
     validate: Callable[[], dict[str, float]] | None = None,
     progress: bool = True,
-) -> list[dict[str, float]]:
-    """Run `steps` updates; returns the logged rows (mean losses per `log_every` window)."""
+) -> None:
+    """Run `steps` updates, from where the run's state left off if it resumes in `stage`;
+    `carry`: what `step_fn` reads besides the parameters (resume.Carry). Logs to `run`."""
     params = [p for p in parameters]
     optimizer = torch.optim.AdamW(
         params, lr=config.lr, betas=config.betas, weight_decay=config.weight_decay
@@ -43,10 +45,17 @@ def optimise(
     schedule = torch.optim.lr_scheduler.LambdaLR(
         optimizer, lambda s: lr_factor(s, config.lr_warmup_steps, steps)
     )
-    rows: list[dict[str, float]] = []
-    window: dict[str, list[float]] = {}
-    start = time.perf_counter()
-    bar = tqdm(range(steps), desc=stage, disable=not progress, dynamic_ncols=True)
+    phase = run.phase(stage, steps, optimizer, schedule, carry)
+    start = time.perf_counter() - phase.elapsed_s
+    desc = f"{stage} (resumed at {phase.update})" if phase.update else stage
+    bar = tqdm(
+        range(phase.update, steps),
+        desc=desc,
+        initial=phase.update,
+        total=steps,
+        disable=not progress,
+        dynamic_ncols=True,
+    )
     for step in bar:
         with torch.profiler.record_function(f"{stage} {UPDATE}"):
             optimizer.zero_grad(set_to_none=True)
@@ -57,23 +66,20 @@ def optimise(
             optimizer.step()
             schedule.step()
         for name, value in losses.items():
-            window.setdefault(name, []).append(float(value.detach()))
+            phase.window.setdefault(name, []).append(float(value.detach()))
         if (step + 1) % config.log_every == 0 or step + 1 == steps:
             row = {"stage": stage, "step": step + 1, "lr": schedule.get_last_lr()[0]}
-            row.update({k: sum(v) / len(v) for k, v in window.items()})
+            row.update({k: sum(v) / len(v) for k, v in phase.window.items()})
             if validate is not None:
                 row.update({f"val_{k}": v for k, v in validate().items()})
             row["elapsed_s"] = time.perf_counter() - start
-            rows.append(row)
-            window = {}
+            phase.window = {}
             bar.set_postfix({k: f"{v:.4f}" for k, v in row.items() if "loss" in k})
-            _log(row, log_path)
-    return rows
+            run.log(row)
+            _print(row)
+        phase.updated(step + 1, time.perf_counter() - start)
 
 
-def _log(row: dict[str, float], path: Path | None) -> None:
-    if path is not None:
-        with path.open("a") as f:
-            f.write(json.dumps(row) + "\n")
+def _print(row: dict[str, float]) -> None:
     losses = " ".join(f"{k}={v:.4f}" for k, v in row.items() if "loss" in k or "mae" in k)
     tqdm.write(f"[{row['stage']}] step {row['step']}: {losses} ({row['elapsed_s']:.0f} s)")

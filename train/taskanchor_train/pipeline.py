@@ -9,6 +9,9 @@ for a warm-up, then adapter + fusion + action head with L = L_act + lambda_coord
 prompt built from the ground-truth coordinate p* (teacher forcing). `reactive` gets the same
 stage-2 budget on fusion + action head alone. The variants with the coordinate in the prompt
 add the twins' loss (twins.py) to stage 2's.
+
+A run keeps a resumable state in its folder (resume.py): `resume=True` continues an interrupted
+run where it stopped, to the weights an uninterrupted run ends with.
 """
 
 from __future__ import annotations
@@ -43,10 +46,10 @@ from taskanchor_train.data import DemoData, concatenate, load_demos
 from taskanchor_train.features import encode_all
 from taskanchor_train.loop import optimise
 from taskanchor_train.reconstruction import GridDecoder, reconstruction_loss
+from taskanchor_train.resume import SAVE_EVERY, Carry, Run
 from taskanchor_train.twins import twin_frames
 
 STAGE1_DIR = "stage1"
-LOG_FILE = "train_log.jsonl"
 # The stages' names in the log and in the loop's profiler ranges (loop.UPDATE).
 STAGE1_BLANKED, STAGE1_POSED = "stage1-pose-blanked", "stage1"
 
@@ -102,12 +105,18 @@ def train(
     progress: bool = True,
     backbone: BackboneConfig | None = None,
     record: dict[str, Any] | None = None,
+    resume: bool = False,
+    save_every: int = SAVE_EVERY,
 ) -> TrainResult:
     """`data_dir`: one demonstration dataset, or several trained on as one.
     `pretrained`: skip stage 1 and start stage 2 from this stage-1 checkpoint.
     `config.stage2_steps == 0`: stage 1 alone; the result is the checkpoint OUT/stage1.
     `backbone`: the architecture of a new model (default BackboneConfig()); a pretrained
-    checkpoint brings its own. `record`: more of the checkpoint's training record (the recipe)."""
+    checkpoint brings its own. `record`: more of the checkpoint's training record (the recipe).
+    `resume`: continue the interrupted run in `out`, started with the same arguments.
+    `save_every`: updates between two saves of the resumable state (also saved at each phase's
+    end, and on SIGINT or SIGTERM, which then raise resume.Interrupted).
+    Raises resume.ResumeError or resume.RunFinished where `resume` cannot continue."""
     if backbone is not None and pretrained:
         raise ValueError("backbone configures a new model; a pretrained checkpoint brings its own")
     config = config or TrainConfig()
@@ -116,34 +125,58 @@ def train(
     if config.twin_weight > 0 and not variant.uses_coordinate:
         raise ValueError(f"the twins' loss needs a coordinate: {variant.value} has none")
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / LOG_FILE).unlink(missing_ok=True)
-    torch.manual_seed(config.seed)
-    wall: dict[str, float] = {}
-    t = time.perf_counter()
-    reference = load_checkpoint(pretrained) if pretrained else None
-    backbone_config = reference.backbone.config if reference else (backbone or BackboneConfig())
     data_dirs = [Path(data_dir)] if isinstance(data_dir, str | Path) else list(data_dir)
     if not data_dirs:
         raise ValueError("no demonstration dataset given")
+    source = str(Path(pretrained).resolve()) if pretrained else None
+    new_model = None if pretrained else (backbone or BackboneConfig()).to_dict()
+    spec = _spec(
+        data_dirs, config, record, variant=variant.value, pretrained=source, backbone=new_model
+    )
+    phases = _phases(config, variant, pretrained)
+    run = (Run.resume if resume else Run.start)(out, spec, phases, save_every)
+    with run.interruptible():
+        return _train_stages(
+            data_dirs, variant, out, config, pretrained, progress, backbone, record, run
+        )
+
+
+def _train_stages(
+    data_dirs: list[Path],
+    variant: Variant,
+    out: Path,
+    config: TrainConfig,
+    pretrained: Path | None,
+    progress: bool,
+    backbone: BackboneConfig | None,
+    record: dict[str, Any] | None,
+    run: Run,
+) -> TrainResult:
+    torch.manual_seed(config.seed)
+    wall: dict[str, float] = {}
+    t = time.perf_counter()
+    # resumed in stage 2: stage 1 is done, its checkpoint written
+    source = pretrained or (out / STAGE1_DIR if run.skips(STAGE1_POSED) else None)
+    reference = load_checkpoint(source) if source else None
+    backbone_config = reference.backbone.config if reference else (backbone or BackboneConfig())
     data = concatenate([_load(root, backbone_config, config, progress) for root in data_dirs])
     wall["load_data"] = time.perf_counter() - t
     train_ids, val_ids = data.split(config.val_fraction, config.seed)
     if not len(val_ids):  # nothing held out (--quick): validate on a fixed batch of training data
         val_ids = train_ids
-    log: list[dict[str, float]] = []
 
     t = time.perf_counter()
     if reference is None:
-        reference, log = _stage1_phases(
-            data, backbone_config, (train_ids, val_ids), config, out, progress
+        reference = _stage1_phases(
+            data, backbone_config, (train_ids, val_ids), config, run, progress
         )
-        provenance = _provenance(data_dirs, data, config, "stage 1", record)
+        provenance = _provenance(run, data_dirs, data, config, "stage 1", record)
         save_checkpoint(reference, out / STAGE1_DIR, training=provenance)
     wall["stage1"] = time.perf_counter() - t
     if config.stage2_steps == 0:
         wall["total"] = sum(wall.values())
-        return TrainResult(policy=reference.eval(), out=out / STAGE1_DIR, log=log, wall_s=wall)
+        run.finish(out / STAGE1_DIR)
+        return TrainResult(reference.eval(), out / STAGE1_DIR, run.rows, wall)
 
     t = time.perf_counter()
     features = encode_all(reference.backbone, data.images, progress=progress)
@@ -151,15 +184,16 @@ def train(
 
     t = time.perf_counter()
     policy = _stage2_policy(reference, variant, data)
-    log += _stage2(policy, data, features, train_ids, val_ids, config, out, progress)
+    _stage2(policy, data, features, train_ids, val_ids, config, run, progress)
     wall["stage2"] = time.perf_counter() - t
     wall["total"] = sum(wall.values())
-    provenance = _provenance(data_dirs, data, config, "stage 1 + stage 2", record)
+    provenance = _provenance(run, data_dirs, data, config, "stage 1 + stage 2", record)
     provenance.update(
-        wall_s=wall, pretrained=str(pretrained) if pretrained else None, final=log[-1]
+        wall_s=wall, pretrained=str(pretrained) if pretrained else None, final=run.rows[-1]
     )
     save_checkpoint(policy.eval(), out, training=provenance)
-    return TrainResult(policy=policy.eval(), out=out, log=log, wall_s=wall)
+    run.finish(out)
+    return TrainResult(policy=policy.eval(), out=out, log=run.rows, wall_s=wall)
 
 
 def train_adapter(
@@ -169,18 +203,36 @@ def train_adapter(
     config: TrainConfig | None = None,
     progress: bool = True,
     record: dict[str, Any] | None = None,
+    resume: bool = False,
+    save_every: int = SAVE_EVERY,
 ) -> TrainResult:
     """Stage 2 alone on a lab's own backbone (`module:factory`, docs/bring-your-own-vla.md):
     the backbone stays as it is; the adapter learns from the backbone's own action loss and the
-    coordinate loss. The checkpoint names the factory and holds the adapter and normalisation."""
+    coordinate loss. The checkpoint names the factory and holds the adapter and normalisation.
+    `resume`, `save_every`: as in `train`."""
     config = config or TrainConfig()
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / LOG_FILE).unlink(missing_ok=True)
+    data_dirs = [Path(data_dir)] if isinstance(data_dir, str | Path) else list(data_dir)
     torch.manual_seed(config.seed)
     policy = plugin_policy(factory, trained=True)
+    phases = [stage2_name(policy.variant)]
+    run_spec = _spec(data_dirs, config, record, policy=factory)
+    run = (Run.resume if resume else Run.start)(out, run_spec, phases, save_every)
+    with run.interruptible():
+        return _train_adapter_stage(data_dirs, policy, factory, out, config, progress, record, run)
+
+
+def _train_adapter_stage(
+    data_dirs: list[Path],
+    policy: VLAPolicy,
+    factory: str,
+    out: Path,
+    config: TrainConfig,
+    progress: bool,
+    record: dict[str, Any] | None,
+    run: Run,
+) -> TrainResult:
     spec = policy.backbone.spec
-    data_dirs = [Path(data_dir)] if isinstance(data_dir, str | Path) else list(data_dir)
     wall: dict[str, float] = {}
     t = time.perf_counter()
     parts = [
@@ -197,13 +249,14 @@ def train_adapter(
     wall["encode_features"] = time.perf_counter() - t
     t = time.perf_counter()
     val = val_ids if len(val_ids) else train_ids
-    log = _stage2(policy, data, features, train_ids, val, config, out, progress, True)
+    _stage2(policy, data, features, train_ids, val, config, run, progress, True)
     wall["stage2"] = time.perf_counter() - t
     wall["total"] = sum(wall.values())
-    provenance = _provenance(data_dirs, data, config, "stage 2 (adapter)", record)
-    provenance.update(wall_s=wall, final=log[-1])
+    provenance = _provenance(run, data_dirs, data, config, "stage 2 (adapter)", record)
+    provenance.update(wall_s=wall, final=run.rows[-1])
     save_checkpoint(policy.eval(), out, training=provenance, factory=factory)
-    return TrainResult(policy=policy.eval(), out=out, log=log, wall_s=wall)
+    run.finish(out)
+    return TrainResult(policy=policy.eval(), out=out, log=run.rows, wall_s=wall)
 
 
 # ---- stage 1 --------------------------------------------------------------------------------
@@ -214,20 +267,20 @@ def _stage1_phases(
     backbone_config: BackboneConfig,
     split: tuple[np.ndarray, np.ndarray],
     config: TrainConfig,
-    out: Path,
+    run: Run,
     progress: bool,
-) -> tuple[VLAPolicy, list[dict[str, float]]]:
+) -> VLAPolicy:
     """Stage 1's two phases (`TrainConfig.stage1_phases`): pose blanked, then pose given."""
     blanked, posed = config.stage1_phases
     phases = [(blanked, STAGE1_BLANKED, config.state_dropout), (posed, STAGE1_POSED, 0.0)]
-    policy, log = None, []
+    policy = None
     for steps, name, drop in phases:
-        if steps or name == STAGE1_POSED:  # the posed phase always runs: it builds the model
-            policy, rows = _stage1(
-                data, backbone_config, *split, config, out, progress, policy, steps, name, drop
+        # the posed phase always runs: it builds the model; one the run resumed past is done
+        if (steps or name == STAGE1_POSED) and not run.skips(name):
+            policy = _stage1(
+                data, backbone_config, *split, config, run, progress, policy, steps, name, drop
             )
-            log += rows
-    return policy, log
+    return policy
 
 
 def _stage1(
@@ -236,13 +289,15 @@ def _stage1(
     train_ids: np.ndarray,
     val_ids: np.ndarray,
     config: TrainConfig,
-    out: Path,
+    run: Run,
     progress: bool,
     start: VLAPolicy | None,
     steps: int,
     name: str,
     drop: float,
-) -> tuple[VLAPolicy, list[dict[str, float]]]:
+) -> VLAPolicy:
+    """`start`: the previous phase's model; None for the first phase, and for the phase a run
+    resumes in, which builds the same model anew and then loads its state."""
     if start is None:
         backbone_config = BackboneConfig.from_dict(
             {**backbone_config.to_dict(), "vocabulary": vocabulary_of(data.instructions)}
@@ -293,17 +348,10 @@ def _stage1(
         return {"action_loss": float(loss)}
 
     params = [*backbone.parameters(), *decoder.parameters()]
-    rows = optimise(
-        params,
-        step,
-        steps,
-        config,
-        name,
-        out / LOG_FILE,
-        validate if len(val_frames) else None,
-        progress,
-    )
-    return policy.eval(), rows
+    carry = Carry({"policy": policy, "decoder": decoder}, {"batches": rng}, {"noise": generator})
+    validation = validate if len(val_frames) else None
+    optimise(params, step, steps, config, name, run, carry, validation, progress)
+    return policy.eval()
 
 
 # ---- stage 2 --------------------------------------------------------------------------------
@@ -332,10 +380,10 @@ def _stage2(
     train_ids: np.ndarray,
     val_ids: np.ndarray,
     config: TrainConfig,
-    out: Path,
+    run: Run,
     progress: bool,
     frozen_backbone: bool = False,
-) -> list[dict[str, float]]:
+) -> None:
     """`frozen_backbone`: only the adapter learns (a lab's own VLA, left as it is)."""
     backbone, adapter, variant = policy.backbone, policy.adapter, policy.variant
     if frozen_backbone:
@@ -429,14 +477,19 @@ def _stage2(
     for m in modules:
         m.train()
     params = downstream + ([] if adapter is None else list(adapter.parameters()))
-    return optimise(
+    # a lab's frozen backbone comes from its factory: the state keeps what training changes
+    trained = {"adapter": adapter, "normalizer": policy.normalizer} if frozen_backbone else None
+    carry = Carry(trained or {"policy": policy}, {"batches": rng}, {"noise": generator})
+    validation = validate if val_batch is not None else None
+    optimise(
         params,
         step,
         config.stage2_steps,
         config,
         stage2_name(variant),
-        out / LOG_FILE,
-        validate if val_batch is not None else None,
+        run,
+        carry,
+        validation,
         progress,
     )
 
@@ -453,7 +506,34 @@ def _validation_frames(data: DemoData, val_ids: np.ndarray, config: TrainConfig)
     )
 
 
+def _phases(config: TrainConfig, variant: Variant, pretrained: Path | None) -> list[str]:
+    """The names of a run's optimisation loops, in order (each loop's `stage` in the log)."""
+    blanked, _ = config.stage1_phases
+    stage1 = [STAGE1_BLANKED, STAGE1_POSED] if blanked else [STAGE1_POSED]
+    stage2 = [stage2_name(variant)] if config.stage2_steps else []
+    return ([] if pretrained else stage1) + stage2
+
+
+def _spec(
+    data_dirs: Sequence[Path],
+    config: TrainConfig,
+    record: dict[str, Any] | None,
+    **what: Any,
+) -> dict[str, Any]:
+    """What a run is started with and a resumed run must share: the recipe, the config, the
+    data (absolute paths) and `what` it trains (variant, backbone or factory, pretrained)."""
+    record = record or {}
+    return {
+        "recipe": record.get("recipe"),
+        "recipe_version": record.get("recipe_version"),
+        "config": config.to_dict(),
+        "data": [str(root.resolve()) for root in data_dirs],
+        **what,
+    }
+
+
 def _provenance(
+    run: Run,
     data_dirs: Sequence[Path],
     data: DemoData,
     config: TrainConfig,
@@ -468,4 +548,5 @@ def _provenance(
         "frames": data.num_frames,
         "config": config.to_dict(),
         "command": " ".join(sys.argv),
+        "resumed": run.resumed,
     }
