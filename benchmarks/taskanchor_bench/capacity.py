@@ -21,7 +21,6 @@ import argparse
 import contextlib
 import json
 import multiprocessing
-import os
 import threading
 import time
 from collections.abc import Iterator
@@ -31,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from taskanchor_bench.latency.concurrency import batch_histogram
+from taskanchor_bench.latency.concurrency import batch_histogram, cpu_s
 from taskanchor_bench.latency.machine import git_state, machine, now_utc
 from taskanchor_bench.latency.round_trips import WebSocketRoundTrip, openpi_frame
 from taskanchor_bench.latency.servers import PolicyServerSettings, policy_server
@@ -136,12 +135,6 @@ def run_fleet(fleet: Fleet) -> dict[str, Any]:
     return {"calls": calls, "errors": errors, "cpu_s": time.process_time() - cpu}
 
 
-def _cpu_s(pid: int) -> float:
-    """User + system seconds a process has run (/proc/PID/stat)."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-
-
 def _fleets(transport: str, endpoints: Any, robots: int, workers: int, period_s: float,
             args: argparse.Namespace) -> list[Fleet]:  # fmt: skip
     start = time.monotonic() + START_DELAY_S
@@ -163,10 +156,10 @@ def level(
     transport: str, endpoints: Any, robots: int, period_s: float, args: argparse.Namespace
 ) -> dict[str, Any]:
     fleets = _fleets(transport, endpoints, robots, args.workers, period_s, args)
-    batches_before, server_before = batch_histogram(endpoints.http_url), _cpu_s(endpoints.pid)
+    batches_before, server_before = batch_histogram(endpoints.http_url), cpu_s(endpoints.pid)
     with multiprocessing.get_context("spawn").Pool(len(fleets)) as pool:
         done = pool.map(run_fleet, fleets)
-    batches_after, server_after = batch_histogram(endpoints.http_url), _cpu_s(endpoints.pid)
+    batches_after, server_after = batch_histogram(endpoints.http_url), cpu_s(endpoints.pid)
     wall_s = time.monotonic() - fleets[0].start
     calls = [c for d in done for c in d["calls"]]
     latencies = np.array([c[1] for c in calls]) * 1000

@@ -29,6 +29,8 @@ TARGETS = {
     "server_overhead_grpc",
     "server_overhead_websocket",
     "batching_throughput",
+    "batching_of_ceiling_http_msgpack",
+    "batching_of_ceiling_grpc",
     "compute_efficiency",
 }
 
@@ -78,10 +80,18 @@ def test_overhead_concurrency_and_efficiency_sections(quick_results: dict) -> No
             assert set(row[key]) >= STATS
         assert "overhead_p50_ms" in row and "overhead_p50_pct" in row
     concurrency = quick_results["concurrency"]
-    for mode in ("batched", "unbatched"):
-        assert [r["sessions"] for r in concurrency[mode]] == quick_results["config"]["sessions"]
-        assert all(r["throughput_per_s"] >= 0 for r in concurrency[mode])
-    assert [r["batch"] for r in concurrency["model_scaling"]] == quick_results["config"]["sessions"]
+    sessions = quick_results["config"]["sessions"]
+    levels = [*concurrency["batched"].values(), concurrency["unbatched"]]
+    assert set(concurrency["batched"]) == {"http_msgpack", "grpc"}
+    for rows in levels:
+        assert [r["sessions"] for r in rows] == sessions
+        for row in rows:
+            assert row["calls"] > 0 and row["throughput_per_s"] > 0
+            assert row["client_cpu_share"] > 0 and row["server_cpu_share"] >= 0
+    for rows in concurrency["batched"].values():
+        assert all(r["of_ceiling"] > 0 for r in rows)
+    assert [r["batch"] for r in concurrency["model_scaling"]] == sessions
+    assert all(len(r["before_after"]) == 2 for r in concurrency["model_scaling"])
     efficiency = quick_results["compute_efficiency"]
     assert efficiency["gemm"]["gflops_per_s"] > 0
     pi05 = efficiency["presets"]["pi05"]

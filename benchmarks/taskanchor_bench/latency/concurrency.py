@@ -1,146 +1,191 @@
-"""Concurrency: N sessions acting back to back against one server, batching on vs off.
+"""Concurrency: N sessions acting back to back against one server, batching on vs off, and
+batched throughput against the model's own ceiling.
 
-Each session is a thread with its own `HttpPolicyClient` (msgpack) and session, calling
-`session.act` on the same observation in a loop: first `burn_in_s` unrecorded (every batch
-shape warms up), then `duration_s` recorded. Throughput = act calls completed in the recorded
-window / its length; latency = those calls' own (a call that ends in the window may have
-started in the burn-in: the load was the same). The server's batch-size
-histogram (`/metrics`) read at both ends of the window gives the mean batch size. Batching off
-is the same server with `--max-batch-size 1`.
+Each session is a client process of its own (`back_to_back`) with the thin client over HTTP
+msgpack or gRPC, calling `session.act` on the same observation in a loop: first `burn_in_s`
+unrecorded (every batch shape warms up), then `duration_s` recorded. Throughput = act calls
+completed in the recorded window / its length; latency = those calls' own. The server's
+batch-size histogram (`/metrics`) read at both ends of the window gives the mean batch size;
+the CPU seconds of the server (/proc) and of the client processes (measured in them) over the
+window say how much of this machine the clients took. Batching off is the same server with
+`--max-batch-size 1`, over HTTP.
 
-Beside it, the ceiling batching could reach with this model here: the default policy's
-`act_batch` in this process at each batch size, with no transport and no waiting.
+The ceiling: the default policy's `act_batch` for B sessions at once in this process, no
+transport, no waiting, its memories warmed by `WARM_STEPS` steps as a session's are. It is
+measured right before and right after each level's batched runs and the two are averaged, so
+ratio and ceiling see the same machine (a shared machine's speed drifts over minutes).
 """
 
 from __future__ import annotations
 
-import threading
+import multiprocessing
+import os
 import time
-from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import httpx
 import torch
 
-from taskanchor.policy import PolicyInput, load_policy
+from taskanchor.policy import Policy, PolicyInput, load_policy
+from taskanchor_bench.latency.back_to_back import Run, act_back_to_back
 from taskanchor_bench.latency.config import LatencyConfig
 from taskanchor_bench.latency.servers import Endpoints
 from taskanchor_bench.latency.timing import DeviceClock, LatencyStats, measure
 from taskanchor_bench.latency.transports import INSTRUCTION
-from taskanchor_client import HttpPolicyClient, Observation, PolicySession
+from taskanchor_client import Observation
 
 TIMEOUT_S = 120.0
+WARM_STEPS = 10
+TRANSPORTS = ("http_msgpack", "grpc")
 
 
-@dataclass(frozen=True)
-class Window:
-    start: float  # perf_counter seconds
-    end: float
+BATCHES = ("taskanchor_batch_size_sum", "taskanchor_batch_size_count")
+BUSY = "taskanchor_model_busy_seconds_total"
 
 
-def batch_histogram(url: str) -> tuple[float, float]:
-    """(sum, count) of the server's batch-size histogram."""
-    totals = {"taskanchor_batch_size_sum": 0.0, "taskanchor_batch_size_count": 0.0}
+def server_counters(url: str) -> dict[str, float]:
+    """The server's batch-size histogram (sum, count) and model busy seconds, from /metrics."""
+    totals = dict.fromkeys((*BATCHES, BUSY), 0.0)
     for line in httpx.get(f"{url}/metrics", timeout=TIMEOUT_S).text.splitlines():
         name, _, value = line.partition(" ")
         if name in totals:
             totals[name] = float(value)
-    return totals["taskanchor_batch_size_sum"], totals["taskanchor_batch_size_count"]
+    return totals
 
 
-def _act_until(
-    session: PolicySession, observation: Observation, end: float, calls: list, errors: list
-) -> None:
-    try:
-        while time.perf_counter() < end:
-            started = time.perf_counter()
-            session.act(observation)
-            calls.append((started, time.perf_counter()))
-    except Exception as error:  # re-raised by the main thread, which owns the run
-        errors.append(error)
+def batch_histogram(url: str) -> tuple[float, float]:
+    """(sum, count) of the server's batch-size histogram."""
+    totals = server_counters(url)
+    return totals[BATCHES[0]], totals[BATCHES[1]]
+
+
+def cpu_s(pid: int) -> float:
+    """User + system seconds a process has run (/proc/PID/stat)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _target(endpoints: Endpoints, transport: str) -> str:
+    return endpoints.http_url if transport == "http_msgpack" else f"grpc://{endpoints.grpc_target}"
 
 
 def run_level(
-    url: str, sessions: int, observation: Observation, config: LatencyConfig
+    pool: Any,
+    manager: Any,
+    endpoints: Endpoints,
+    transport: str,
+    sessions: int,
+    observation: Observation,
+    config: LatencyConfig,
 ) -> dict[str, Any]:
-    """`sessions` concurrent sessions against the server at `url`."""
-    clients = [HttpPolicyClient(url, timeout=TIMEOUT_S) for _ in range(sessions)]
-    opened = [client.create_session(INSTRUCTION) for client in clients]
-    start = time.perf_counter() + 0.1  # every thread is running by then
-    window = Window(start + config.burn_in_s, start + config.burn_in_s + config.duration_s)
-    calls: list[list[tuple[float, float]]] = [[] for _ in opened]
-    errors: list[Exception] = []
-    threads = [
-        threading.Thread(target=_act_until, args=(s, observation, window.end, c, errors))
-        for s, c in zip(opened, calls, strict=True)
-    ]
-    for thread in threads:
-        thread.start()
-    time.sleep(max(0.0, window.start - time.perf_counter()))
-    batches_before = batch_histogram(url)
-    time.sleep(max(0.0, window.end - time.perf_counter()))
-    batches_after = batch_histogram(url)
-    for thread in threads:
-        thread.join()
-    for session, client in zip(opened, clients, strict=True):
-        session.close()
-        client.close()
-    if errors:
-        raise RuntimeError(f"{len(errors)} of {sessions} sessions failed") from errors[0]
-    every = [call for per_session in calls for call in per_session]
-    inside = [(e - b) * 1e3 for b, e in every if window.start <= e <= window.end]
-    forwards = batches_after[1] - batches_before[1]
+    """`sessions` client processes of `pool`, one session each, against the server; `manager`
+    makes the barrier they start at."""
+    start = manager.Barrier(sessions + 1)
+    images, state = dict(observation.images), observation.state
+    target = _target(endpoints, transport)
+    run = Run(target, INSTRUCTION, images, state, start, config.burn_in_s, config.duration_s)
+    pending = pool.map_async(act_back_to_back, [run] * sessions)
+    start.wait(TIMEOUT_S)
+    window = run.window(time.monotonic())
+    time.sleep(max(0.0, window[0] - time.monotonic()))
+    before, server_before = server_counters(endpoints.http_url), cpu_s(endpoints.pid)
+    time.sleep(max(0.0, window[1] - time.monotonic()))
+    after, server_after = server_counters(endpoints.http_url), cpu_s(endpoints.pid)
+    done = pending.get(TIMEOUT_S + config.duration_s)
+    inside = [(end - begin) * 1e3 for one in done for begin, end in one["calls"]]
+    delta = {name: after[name] - before[name] for name in after}
+    forwards = delta[BATCHES[1]]
+    calls = len(inside)
+    client_cpu_s = sum(one["cpu_s"] for one in done)
     return {
         "sessions": sessions,
-        "calls": len(inside),
-        "throughput_per_s": len(inside) / config.duration_s,
+        "calls": calls,
+        "throughput_per_s": calls / config.duration_s,
         "latency": LatencyStats.from_samples(inside).to_dict() if inside else None,
-        "mean_batch_size": (batches_after[0] - batches_before[0]) / forwards if forwards else None,
+        "mean_batch_size": delta[BATCHES[0]] / forwards if forwards else None,
+        # where throughput goes: the model's busy share, and its forwards' length in the server
+        "model_busy_share": delta[BUSY] / config.duration_s,
+        "server_forward_ms": delta[BUSY] / forwards * 1e3 if forwards else None,
+        "server_cpu_share": (server_after - server_before) / config.duration_s,
+        "client_cpu_share": client_cpu_s / config.duration_s,
+        "client_cpu_ms_per_call": client_cpu_s / calls * 1e3 if calls else None,
     }
 
 
-def model_scaling(config: LatencyConfig, observation: Observation) -> list[dict[str, Any]]:
-    """The default policy's forward for B sessions at once, B = each level of `sessions`."""
-    policy = load_policy("default", device=config.device)
-    clock = DeviceClock(torch.device(config.device))
-    rows = []
-    for batch in config.sessions:
-        inputs = [
+def _warm_inputs(policy: Policy, observation: Observation, batch: int) -> list[PolicyInput]:
+    """B sessions' inputs whose memories hold `WARM_STEPS` frames."""
+    memories = [policy.new_memory() for _ in range(batch)]
+
+    def inputs() -> list[PolicyInput]:
+        return [
             PolicyInput(
                 images=observation.images,
                 state=observation.state,
                 instruction=INSTRUCTION,
-                memory=policy.new_memory(),
+                memory=memory,
                 noise_seed=i,
             )
-            for i in range(batch)
+            for i, memory in enumerate(memories)
         ]
-        stats = measure(lambda inputs=inputs: policy.act_batch(inputs), config.model_repeats, clock)
-        rows.append(
-            {
-                "batch": batch,
-                "forward": stats.to_dict(),
-                "throughput_per_s": batch / (stats.p50_ms / 1e3),
-            }
-        )
-    return rows
+
+    for _ in range(WARM_STEPS):
+        memories = [output.memory for output in policy.act_batch(inputs())]
+    return inputs()
+
+
+def ceiling(policy: Policy, batch: int, observation: Observation, config: LatencyConfig) -> dict:
+    """One forward of `act_batch` for `batch` warmed sessions: its timing and sessions/s."""
+    inputs = _warm_inputs(policy, observation, batch)
+    clock = DeviceClock(torch.device(config.device))
+    stats = measure(lambda: policy.act_batch(inputs), config.model_repeats, clock)
+    per_s = batch / stats.p50_ms * 1e3
+    return {"batch": batch, "forward": stats.to_dict(), "throughput_per_s": per_s}
+
+
+def _averaged(before: dict[str, Any], after: dict[str, Any]) -> dict[str, Any]:
+    mean = (before["throughput_per_s"] + after["throughput_per_s"]) / 2
+    return {**before, "throughput_per_s": mean, "before_after": [before, after]}
 
 
 def run(config: LatencyConfig, servers: dict[str, Endpoints], observation: Observation) -> dict:
     """servers: "batched" and "unbatched" (max batch size 1), both ready."""
-    results: dict[str, Any] = {
-        mode: [run_level(endpoints.http_url, n, observation, config) for n in config.sessions]
-        for mode, endpoints in servers.items()
-    }
+    policy = load_policy("default", device=config.device)
+    results: dict[str, Any] = {"batched": {t: [] for t in TRANSPORTS}, "unbatched": []}
+    scaling = []
+    context = multiprocessing.get_context("spawn")
+    with context.Pool(max(config.sessions)) as pool, context.Manager() as manager:
+
+        def level(server: str, transport: str, sessions: int) -> dict[str, Any]:
+            endpoints = servers[server]
+            return run_level(pool, manager, endpoints, transport, sessions, observation, config)
+
+        for n in config.sessions:
+            before = ceiling(policy, n, observation, config)
+            levels = {transport: level("batched", transport, n) for transport in TRANSPORTS}
+            row = _averaged(before, ceiling(policy, n, observation, config))
+            scaling.append(row)
+            for transport, measured in levels.items():
+                measured["of_ceiling"] = measured["throughput_per_s"] / row["throughput_per_s"]
+                results["batched"][transport].append(measured)
+            results["unbatched"].append(level("unbatched", "http_msgpack", n))
     most = max(config.sessions)
-    batched = next(r for r in results["batched"] if r["sessions"] == most)
-    unbatched = next(r for r in results["unbatched"] if r["sessions"] == most)
     results["most_sessions"] = most
-    results["batched_over_unbatched"] = throughput_ratio(batched, unbatched)
-    scaling = model_scaling(config, observation)
+    results["batched_over_unbatched"] = throughput_ratio(
+        at_sessions(results["batched"]["http_msgpack"], most),
+        at_sessions(results["unbatched"], most),
+    )
     results["model_scaling"] = scaling
-    results["model_ceiling"] = scaling[-1]["throughput_per_s"] / scaling[0]["throughput_per_s"]
+    ceilings = {row["batch"]: row["throughput_per_s"] for row in scaling}
+    results["model_ceiling"] = ceilings[most] / ceilings[min(ceilings)]
+    results["of_ceiling"] = {
+        t: at_sessions(results["batched"][t], most)["of_ceiling"] for t in TRANSPORTS
+    }
     return results
+
+
+def at_sessions(rows: list[dict[str, Any]], sessions: int) -> dict[str, Any]:
+    return next(row for row in rows if row["sessions"] == sessions)
 
 
 def throughput_ratio(batched: dict[str, Any], unbatched: dict[str, Any]) -> float | None:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from taskanchor_bench.latency import concurrency, flops, history_sweep
+from taskanchor_bench.latency import flops, history_sweep
 
 STATS = ("p50_ms", "p95_ms", "p99_ms")
 
@@ -203,46 +203,75 @@ def _baseline_warning(results: dict[str, Any]) -> list[str]:
 def concurrency_section(results: dict[str, Any]) -> list[str]:
     section = results["concurrency"]
     commands = section["server_commands"]
+    ceilings = {row["batch"]: row for row in section["model_scaling"]}
     lines = [
-        "## 4. Concurrency: batching on vs off",
+        "## 4. Concurrency: batching on vs off, and against the model's own ceiling",
         "",
-        "N sessions, one thread each, acting back to back over HTTP msgpack on the same "
-        f"observation. Batching on: `{commands['batched']}`; off: `{commands['unbatched']}`. "
-        "Throughput = calls completed per second of the recorded window; mean batch = the "
-        "server's batch-size histogram over the window.",
+        "N sessions, each a client process of its own on the thin client, acting back to back "
+        f"on the same observation. Batching on: `{commands['batched']}`; off (HTTP msgpack "
+        f"only): `{commands['unbatched']}`. Throughput = calls completed per second of the "
+        "recorded window; mean batch = the server's batch-size histogram over the window; "
+        "CPU = seconds of CPU per second of the window (2.0 = both cores of a 2-core machine), "
+        "of the server process and of all client processes together. Of ceiling = throughput "
+        "/ the default policy's `act_batch` for that many sessions at once in this process (no "
+        "transport, no waiting), measured right before and right after the level's batched "
+        "runs (the mean of the two). Where the rest goes: model busy = the share of the window "
+        "the server's model spent in forwards (`taskanchor_model_busy_seconds`), and a "
+        "forward's mean length in the server beside the same batch's p50 alone; of ceiling "
+        "is about busy x (alone / in server).",
         "",
-        "| sessions | on: calls/s | on: latency | on: mean batch | off: calls/s | off: latency "
-        "| on / off |",
-        "|---|---|---|---|---|---|---|",
+        "| sessions | transport | calls/s | latency | mean batch | model busy | forward ms "
+        "(server / alone) | server CPU | client CPU (ms per call) | of ceiling |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for on, off in zip(section["batched"], section["unbatched"], strict=True):
-        batch = "-" if on["mean_batch_size"] is None else f"{on['mean_batch_size']:.2f}"
-        lines.append(
-            f"| {on['sessions']} | {on['throughput_per_s']:.1f} | {_stats(on['latency'])} "
-            f"| {batch} | {off['throughput_per_s']:.1f} | {_stats(off['latency'])} "
-            f"| {_ratio(concurrency.throughput_ratio(on, off))} |"
-        )
-    scaling = section["model_scaling"]
-    first, last = scaling[0], scaling[-1]
+    for transport, label in TRANSPORT_LABELS.items():
+        for row in section["batched"][transport]:
+            alone = ceilings[row["sessions"]]["forward"]["p50_ms"]
+            lines.append(_level_row(row, label, alone, f"{row['of_ceiling']:.2f}"))
+    for row in section["unbatched"]:
+        alone = ceilings[1]["forward"]["p50_ms"] if 1 in ceilings else None
+        lines.append(_level_row(row, "HTTP msgpack, batching off", alone, "-"))
     lines += [
         "",
-        "The ceiling: the default policy's `act_batch` for B sessions at once in this process "
-        "(no transport, no waiting for company), p50 / p95 / p99 of one forward:",
+        "The ceiling, p50 / p95 / p99 of one forward (before the level's runs; sessions per "
+        "second: the mean of before and after):",
         "",
-        "| batch | forward | sessions served per second |",
+        "| batch | forward | sessions per second (before / after) |",
         "|---|---|---|",
     ]
-    lines += [
-        f"| {row['batch']} | {_stats(row['forward'])} | {row['throughput_per_s']:.1f} |"
-        for row in scaling
-    ]
+    for batch, row in ceilings.items():
+        before, after = row["before_after"]
+        lines.append(
+            f"| {batch} | {_stats(row['forward'])} | {row['throughput_per_s']:.1f} "
+            f"({before['throughput_per_s']:.1f} / {after['throughput_per_s']:.1f}) |"
+        )
+    first, most = min(ceilings), section["most_sessions"]
     lines += [
         "",
-        f"So batching {last['batch']} calls into one forward can at best raise throughput "
-        f"{_ratio(section['model_ceiling'])} over batch {first['batch']} with this model on "
-        "this machine.",
+        f"So batching {most} calls into one forward can at best raise throughput "
+        f"{_ratio(section['model_ceiling'])} over batch {first} with this model on this "
+        f"machine; batched over unbatched at {most} sessions (HTTP msgpack): "
+        f"{_ratio(section['batched_over_unbatched'])}.",
     ]
     return [*lines, ""]
+
+
+TRANSPORT_LABELS = {"http_msgpack": "HTTP msgpack", "grpc": "gRPC"}
+
+
+def _level_row(row: dict[str, Any], label: str, alone_ms: float | None, of_ceiling: str) -> str:
+    batch = _maybe(row["mean_batch_size"])
+    forward = f"{_maybe(row['server_forward_ms'])} / {_maybe(alone_ms)}"
+    client = f"{row['client_cpu_share']:.2f} ({_maybe(row['client_cpu_ms_per_call'])})"
+    return (
+        f"| {row['sessions']} | {label} | {row['throughput_per_s']:.1f} | "
+        f"{_stats(row['latency'])} | {batch} | {row['model_busy_share']:.2f} | {forward} | "
+        f"{row['server_cpu_share']:.2f} | {client} | {of_ceiling} |"
+    )
+
+
+def _maybe(value: float | None) -> str:
+    return "-" if value is None else f"{value:.2f}"
 
 
 def efficiency_section(results: dict[str, Any]) -> list[str]:

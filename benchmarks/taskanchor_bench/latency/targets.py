@@ -1,4 +1,4 @@
-"""The project's five latency goals (issue 7), each read from one run's results as a ratio.
+"""The project's latency goals, each read from one run's results as a ratio.
 
 A goal whose inputs the run did not measure (a `--quick` run has no 1000-frame history) is
 reported as not measured, never as passed.
@@ -15,7 +15,7 @@ TRANSPORT_TARGETS = {"http_msgpack": "HTTP msgpack", "grpc": "gRPC", "websocket"
 
 @dataclass(frozen=True)
 class Target:
-    number: str  # as issue 7 numbers the goals (3a-3c: the three transports of goal 3)
+    number: str  # 3a-3c: the three transports of goal 3; 4a-4c: batching
     key: str
     goal: str
     ratio: str  # what the measured number is
@@ -96,7 +96,10 @@ def transport_targets(transports: dict[str, dict[str, Any]]) -> list[Target]:
     ]
 
 
-def concurrency_target(concurrency: dict[str, Any]) -> Target:
+CEILING_TRANSPORTS = {"http_msgpack": "HTTP msgpack", "grpc": "gRPC"}
+
+
+def concurrency_targets(concurrency: dict[str, Any]) -> list[Target]:
     measured = concurrency["batched_over_unbatched"]
     most = concurrency["most_sessions"]
     if most != TARGET_SESSIONS:
@@ -105,8 +108,26 @@ def concurrency_target(concurrency: dict[str, Any]) -> Target:
         note = "no unbatched call completed in the window; raise --duration-s"
     else:
         note = ""
+    of_ceiling = [
+        Target(
+            f"4{letter}",
+            f"batching_of_ceiling_{name}",
+            f"with {TARGET_SESSIONS} concurrent sessions over {label}, batched throughput >= "
+            "0.85 of the policy's own `act_batch` at that batch (measured around it)",
+            f"calls/s over {label} / act_batch sessions/s @{most}",
+            concurrency["of_ceiling"][name] if most == TARGET_SESSIONS else None,
+            0.85,
+            at_most=False,
+            note=f"needs {TARGET_SESSIONS} in --sessions" if most != TARGET_SESSIONS else "",
+        )
+        for letter, (name, label) in zip("bc", CEILING_TRANSPORTS.items(), strict=True)
+    ]
+    return [batched_target(measured, most, note), *of_ceiling]
+
+
+def batched_target(measured: float | None, most: int, note: str) -> Target:
     return Target(
-        "4",
+        "4a",
         "batching_throughput",
         f"with {TARGET_SESSIONS} concurrent sessions, batched throughput >= 3x unbatched",
         f"throughput batched / unbatched @{most} sessions",
@@ -136,6 +157,6 @@ def evaluate(results: dict[str, Any]) -> list[Target]:
     return [
         *history_targets(results["history_sweep"]),
         *transport_targets(results["transports"]),
-        concurrency_target(results["concurrency"]),
+        *concurrency_targets(results["concurrency"]),
         efficiency_target(results["compute_efficiency"]),
     ]

@@ -100,7 +100,7 @@ class MicroBatcher:
         act_batch: ActBatch,
         config: BatchingConfig,
         executor: Executor,
-        on_batch: Callable[[int], None] | None = None,
+        on_batch: Callable[[int, float], None] | None = None,  # (batch size, forward seconds)
     ) -> None:
         self._act_batch = act_batch
         self._config = config
@@ -182,7 +182,7 @@ class MicroBatcher:
                 await self._forward([pending])
             return
         if self._on_batch is not None:
-            self._on_batch(len(batch))
+            self._on_batch(len(batch), self._last_forward_s)
         keys = [pending.key for pending in batch if pending.key is not None]
         self._company.replied(keys, time.perf_counter())
         for pending, output in zip(batch, outputs, strict=True):

@@ -52,6 +52,11 @@ class ServerMetrics:
             buckets=_BATCH_SIZES,
             registry=r,
         )
+        self.model_busy = Counter(
+            "taskanchor_model_busy_seconds",
+            "Wall time the model spent in forwards (its rate: the model's utilisation)",
+            registry=r,
+        )
         self.active_sessions = Gauge("taskanchor_active_sessions", "Open sessions", registry=r)
         self.session_memory_bytes = Gauge(
             "taskanchor_session_memory_bytes", "Memory held by all sessions", registry=r
@@ -88,8 +93,9 @@ class ServerMetrics:
             self.stage_seconds.labels(stage).observe(ms / 1000.0)
             self.recent.stages.add(stage, ms)
 
-    def observe_batch(self, size: int) -> None:
+    def observe_batch(self, size: int, seconds: float) -> None:
         self.batch_size.observe(size)
+        self.model_busy.inc(seconds)
         self.recent.batches.add("", size)
 
     def observe_eviction(self, session_id: str, reason: EvictionReason) -> None:

@@ -166,5 +166,7 @@ def test_metrics_report_every_stage_and_the_requests(live, random_observation):
     )
     assert 'taskanchor_sessions_used_total{outcome="computed"}' in metrics
     assert "taskanchor_batch_size_bucket" in metrics
+    busy = next(line for line in metrics.splitlines() if line.startswith("taskanchor_model_busy"))
+    assert float(busy.split()[1]) > 0  # the forward's seconds
     assert "taskanchor_active_sessions" in metrics
     assert live.client.get("/metrics").headers["content-type"].startswith("text/plain")
