@@ -11,8 +11,10 @@ lead, and says which part of the chunk is off:
                    still would miss by)
     grasp_error    at the expert's closing action, for chunks in which the expert closes the
                    gripper: the largest per-axis (x, y, z) distance, and the yaw difference; the
-                   suite grasps only within GRASP_REACH per axis and GRASP_YAW_TOLERANCE, so a
-                   call "would grasp" when both are within (taking the expert's pose as the
+                   suite grasps only inside the object's grasp window and within
+                   GRASP_YAW_TOLERANCE; a call "would grasp" when every axis is within
+                   GRASP_REACH, the window's across-the-jaw bound (its tightest horizontal one
+                   for every object), and the yaw within (taking the expert's pose as the
                    object's)
     other_images_end_error
                    the same call with the present images taken from another episode of the
@@ -40,9 +42,10 @@ from taskanchor_bench.policy_study import (
     study_setup,
     write_report,
 )
-from taskanchor_sim.gripper import GRASP_REACH, GRASP_YAW_TOLERANCE
+from taskanchor_sim.gripper import FINGER_HALF_DEPTH, GRASP_YAW_TOLERANCE
 from taskanchor_sim.poses import yaw_distance
 
+GRASP_REACH = FINGER_HALF_DEPTH
 MOTION_BINS_M = (0.0, 0.02, 0.08, float("inf"))  # expert motion: holding still, short, long
 
 

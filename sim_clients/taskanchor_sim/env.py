@@ -11,8 +11,10 @@ grip in [0, 1], 1 = closed) at 10 Hz. The target is clipped to the workspace
 towards it; physics runs 50 sub-steps of 2 ms per control step. See `gripper.py` for the
 weld-assisted grasp.
 
-Episode: `reset(seed=s)` fully determines the episode (hidden variable and layout);
-`reset(seed=s, options={"hidden": k})` forces the hidden variable and keeps the seed's layout.
+Episode: `reset(seed=s)` fully determines the episode: the hidden variable, then the layout
+(every fixture's and object's position and yaw, drawn from the task's continuous ranges, see
+`layout.py`); `reset(seed=s, options={"hidden": k})` forces the hidden variable and keeps the
+seed's layout, and `layout_of(s)` replays those draws without resetting.
 `info` carries `milestone` (m, completed stages capped at M - 1), `num_milestones` (M),
 `stages` (per-stage completion, checked in order), `success`, `goal_reached` (the final goal
 holds now), `failure` (None, or why a guard rule ended the episode) and `instruction`.
@@ -28,7 +30,9 @@ import mujoco
 import numpy as np
 
 from taskanchor_sim import gripper
+from taskanchor_sim import layout as layouts
 from taskanchor_sim.gripper import GripperController
+from taskanchor_sim.layout import Layout, Spot
 from taskanchor_sim.poses import quat_yaw, yaw_quat
 from taskanchor_sim.scene import Body, Scene
 from taskanchor_sim.stages import StageTracker
@@ -38,7 +42,6 @@ CONTROL_HZ = 10
 ROBOT_TYPE = "taskanchor_mocap_gripper"  # the robot_type of the datasets recorded here
 SUBSTEPS = 50  # 50 x 2 ms physics per 100 ms control step
 SETTLE_SUBSTEPS = 100  # let objects and springs come to rest before the first observation
-LAYOUT_JITTER = 0.02  # the whole layout shifts by one of {-2, 0, 2} cm in x and in y
 CAMERAS = ("main", gripper.WRIST_CAMERA)
 
 # Model fields an episode may change at run time; reset restores them so seeds replay exactly.
@@ -50,6 +53,7 @@ class TaskEnv(gym.Env):
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": CONTROL_HZ}
     task: ClassVar[TaskSpec]
+    spots: ClassVar[tuple[Spot, ...]]  # what the layout draws, in order
 
     def __init__(self, image_size: int = 96, render_mode: str | None = None) -> None:
         if not 16 <= image_size <= 1024:
@@ -65,17 +69,17 @@ class TaskEnv(gym.Env):
         self.gripper = GripperController(self.model, self.data, self._graspables)
         self._renderer = mujoco.Renderer(self.model, image_size, image_size)
         self._model_defaults = {f: getattr(self.model, f).copy() for f in _MUTABLE_MODEL_FIELDS}
-        self._shifted_static = [
-            b
+        self._fixtures = {
+            self.model.body(b).name: b
             for b in range(1, self.model.nbody)
             if self.model.body_parentid[b] == 0
             and self.model.body_jntnum[b] == 0
             and self.model.body_mocapid[b] < 0
-        ]
+        }
         self._tracker = StageTracker(self.task.stage_names)
         self.t = 0
         self.hidden = 0
-        self.layout_offset = np.zeros(2)
+        self.layout: Layout = {}
         self.failure: str | None = None
 
         image = gym.spaces.Box(0, 255, (image_size, image_size, 3), np.uint8)
@@ -95,11 +99,15 @@ class TaskEnv(gym.Env):
     # --- what a task implements -------------------------------------------------------------
 
     def build_bodies(self) -> tuple[Body, ...]:
-        """The task's bodies at their nominal (unshifted) positions."""
+        """The task's bodies; `reset` moves the fixtures to the layout's positions."""
         raise NotImplementedError
 
+    def draw_layout(self, rng: np.random.Generator) -> Layout:
+        """This episode's layout; the fixtures in it are moved there before `setup_episode`."""
+        return layouts.draw(self.spots, rng)
+
     def setup_episode(self, hidden: int) -> None:
-        """Place the free bodies and reset the task's counters for a new episode."""
+        """Place the free bodies (from `self.layout`) and reset the task's counters."""
         raise NotImplementedError
 
     def before_physics(self) -> None:
@@ -126,9 +134,7 @@ class TaskEnv(gym.Env):
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, Any], dict[str, Any]]:
         super().reset(seed=seed)
-        # Draw in a fixed order so forcing `hidden` leaves the seed's layout unchanged.
-        hidden = int(self.np_random.integers(self.task.num_hidden))
-        self.layout_offset = self.np_random.integers(-1, 2, size=2) * LAYOUT_JITTER
+        hidden, self.layout = self._draw(self.np_random)
         options = options or {}
         if "hidden" in options:
             hidden = int(options["hidden"])
@@ -142,8 +148,9 @@ class TaskEnv(gym.Env):
         mujoco.mj_resetData(self.model, self.data)
         for name, default in self._model_defaults.items():
             getattr(self.model, name)[:] = default
-        for b in self._shifted_static:
-            self.model.body_pos[b, :2] += self.layout_offset
+        for name, pose in self.layout.items():
+            if name in self._fixtures:
+                self.model.body_pos[self._fixtures[name], :2] = pose[:2]
         self.gripper.reset(gripper.HOME)
         mujoco.mj_kinematics(self.model, self.data)  # markers' world poses, for setup_episode
         self.setup_episode(hidden)
@@ -155,6 +162,16 @@ class TaskEnv(gym.Env):
         self.failure = None
         self._tracker.reset()
         return self._observe(), self._info()
+
+    def layout_of(self, seed: int) -> tuple[int, Layout]:
+        """The hidden variable and layout `reset(seed=seed)` draws, without resetting."""
+        rng, _ = gym.utils.seeding.np_random(seed)
+        return self._draw(rng)
+
+    def _draw(self, rng: np.random.Generator) -> tuple[int, Layout]:
+        # A fixed order, hidden first, so forcing `hidden` leaves the seed's layout unchanged.
+        hidden = int(rng.integers(self.task.num_hidden))
+        return hidden, self.draw_layout(rng)
 
     def step(self, action: np.ndarray) -> tuple[dict[str, Any], float, bool, bool, dict[str, Any]]:
         action = np.asarray(action, dtype=np.float64)
@@ -205,6 +222,11 @@ class TaskEnv(gym.Env):
 
     def body_yaw(self, name: str) -> float:
         return quat_yaw(self.data.body(name).xquat)
+
+    def place_drawn(self, name: str) -> None:
+        """Put the free body `name` at rest where the layout drew it."""
+        pose = self.layout[name]
+        self.place_free(name, pose[:2], float(pose[2]))
 
     def place_free(self, name: str, xy: np.ndarray, yaw: float = 0.0) -> None:
         """Put a free body at rest on the table at `xy` (its XML height is its resting height)."""

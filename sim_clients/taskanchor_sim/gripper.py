@@ -13,11 +13,13 @@ stops, the scene no longer depends on the direction it came from. Yaw is an abso
 
 Grasp: simulating friction grasps well enough for thousands of demonstrations is slow and
 fragile, so the grasp is weld-assisted. The fingers really close (force-limited position
-servos, rate-limited command) and stop on the object; when grip >= 0.5, an object's origin lies
-between the fingers and the fingers have closed onto it, a weld equality between gripper and
+servos, rate-limited command) and stop on the object; when grip >= 0.5, the object lies where
+closing fingers would really hold it (its `GraspWindow`, derived from the finger geometry and
+the object's size) and the fingers have closed onto it, a weld equality between gripper and
 object is activated with the object held in a canonical pose (origin at the TCP, yaw snapped to
 the object's grasp symmetry: a self-centring grasp). While held, the object does not collide
 with the fingers, so weld and finger contacts never fight. grip < 0.5 deactivates the weld.
+The window is the one grasp rule: experts, baselines and policies all grasp through it.
 """
 
 from __future__ import annotations
@@ -38,7 +40,11 @@ FINGER_OPEN_HALF_GAP = 0.045  # inner face of each finger, metres from the TCP, 
 FINGER_TRAVEL = 0.035  # closing stroke per finger: the closed gap is 2 cm
 FINGER_STEP = 0.02  # how far the finger command may move per control step (visible motion)
 FINGER_FORCE = 3.0  # newtons; enough to centre a block, too little to launch it
+FINGER_HALF_THICKNESS = 0.006  # along the jaw (the closing axis, local x)
+FINGER_HALF_DEPTH = 0.012  # across the jaw (local y): the pad is 2.4 cm deep
+FINGER_HALF_HEIGHT = 0.027
 FINGERTIP_BELOW_TCP = 0.021
+FINGER_TOP_ABOVE_TCP = 2 * FINGER_HALF_HEIGHT - FINGERTIP_BELOW_TCP  # the palm starts here
 HOLD_CLEARANCE = 0.001  # held fingers stop this short of the object: no shove on release
 
 MAX_STEP_POS = 0.05  # metres per control step
@@ -48,20 +54,24 @@ ACTION_LOW = np.array([-0.35, -0.30, 0.02, -math.pi, 0.0])
 ACTION_HIGH = np.array([0.35, 0.32, 0.40, math.pi, 1.0])
 HOME = np.array([0.0, -0.20, 0.18, 0.0])  # the one pose every decision point is taken from
 OPEN_GAP = 2 * FINGER_OPEN_HALF_GAP
+FINGER_CLOSED_HALF_GAP = FINGER_OPEN_HALF_GAP - FINGER_TRAVEL
 
-GRASP_REACH = 0.015  # how far an object's origin may be from the TCP, per axis, to be grasped
 GRASP_YAW_TOLERANCE = 0.26  # radians (15 degrees) from a grasp yaw of the object
 GRASP_CONTACT_SLACK = 0.006  # fingers count as closed on an object within this of its width
 
 
 def body_xml() -> str:
-    half_thickness, half_height = 0.006, 0.027
+    half_thickness, half_depth, half_height = (
+        FINGER_HALF_THICKNESS,
+        FINGER_HALF_DEPTH,
+        FINGER_HALF_HEIGHT,
+    )
     finger_x = FINGER_OPEN_HALF_GAP + half_thickness
     finger_z = half_height - FINGERTIP_BELOW_TCP
     fingers = "".join(
         f'<body name="{joint}"><joint name="{joint}" type="slide" axis="{sign} 0 0" '
         f'range="0 {FINGER_TRAVEL}" damping="2" armature="0.001"/>'
-        f'<geom type="box" size="{half_thickness} 0.012 {half_height}" '
+        f'<geom type="box" size="{half_thickness} {half_depth} {half_height}" '
         f'pos="{-sign * finger_x} 0 {finger_z}" '
         f'rgba="0.25 0.25 0.28 1" contype="2" conaffinity="0" friction="1.5 0.01 0.001"/></body>'
         for joint, sign in zip(FINGER_JOINTS, (1, -1), strict=True)
@@ -86,15 +96,53 @@ def actuator_xml() -> str:
 
 
 @dataclass(frozen=True)
+class GraspWindow:
+    """Where an object's origin may lie, in the gripper's frame, for closing fingers to hold it.
+
+    `jaw` bounds |x| (along the closing axis), `across` bounds |y|, and z lies in
+    [`low`, `high`] (negative: below the TCP).
+    """
+
+    jaw: float
+    across: float
+    low: float
+    high: float
+
+    def contains(self, offset: np.ndarray) -> bool:
+        x, y, z = offset
+        return abs(x) <= self.jaw and abs(y) <= self.across and self.low <= z <= self.high
+
+
+@dataclass(frozen=True)
 class Grasp:
     """How the gripper holds a body: the body's origin sits at the TCP.
 
-    `width` is the object's extent along the fingers' closing axis; `symmetry` is how many
-    evenly spaced yaws grasp it equally well (4 for a cube, 1 for a T).
+    `width` is the object's extent along the fingers' closing axis, `depth` across it (where
+    the fingers hold it: a T's stem), `height` its vertical extent, all through its origin;
+    `symmetry` is how many evenly spaced yaws grasp it equally well (4 for a cube, 1 for a T).
     """
 
     width: float
+    depth: float
+    height: float
     symmetry: int
+
+    def window(self) -> GraspWindow:
+        """The grasp window, from the finger geometry and this object's size.
+
+        Along the jaw the object must fit between the open fingers, and each closing finger
+        must reach its face within its travel (one finger cannot always push an object over
+        to the other: a T outweighs the finger force). Across the jaw its origin must lie
+        within the pads' depth, and the pads must lie on its faces: off the pads, squeezing
+        turns or wedges it out. Vertically the fingertips must reach down to its origin and
+        its top must stay below the palm.
+        """
+        return GraspWindow(
+            jaw=min(FINGER_OPEN_HALF_GAP - self.width / 2, self.width / 2 - FINGER_CLOSED_HALF_GAP),
+            across=min(FINGER_HALF_DEPTH, self.depth / 2 - FINGER_HALF_DEPTH),
+            low=-FINGERTIP_BELOW_TCP,
+            high=FINGER_TOP_ABOVE_TCP - self.height / 2,
+        )
 
 
 def weld_name(body: str) -> str:
@@ -194,8 +242,8 @@ class GripperController:
         for body, spec in self._graspables.items():
             bid = self._body_ids[body]
             pos = self._data.xpos[bid]
-            local_xy = planar_offset(tcp[:2], yaw, pos[:2])
-            near = max(abs(local_xy[0]), abs(local_xy[1]), abs(pos[2] - tcp[2])) <= GRASP_REACH
+            local = np.append(planar_offset(tcp[:2], yaw, pos[:2]), pos[2] - tcp[2])
+            near = spec.window().contains(local)
             rel_yaw = quat_yaw(self._data.xquat[bid]) - yaw
             aligned = yaw_distance(rel_yaw, 0.0, spec.symmetry) <= GRASP_YAW_TOLERANCE
             closed = self.opening <= spec.width + GRASP_CONTACT_SLACK

@@ -37,7 +37,7 @@ def block(name: str, rgba: Rgba, size: float = CUBE) -> Body:
         pos=(0.0, 0.0, half),
         kind="free",
         geoms=(Geom("box", (half, half, half), rgba, name=name),),
-        grasp=Grasp(width=size, symmetry=4),
+        grasp=Grasp(width=size, depth=size, height=size, symmetry=4),
     )
 
 
@@ -47,17 +47,18 @@ def cylinder(name: str, rgba: Rgba, radius: float = 0.025, height: float = 0.05)
         pos=(0.0, 0.0, height / 2),
         kind="free",
         geoms=(Geom("cylinder", (radius, height / 2), rgba, name=name),),
-        grasp=Grasp(width=2 * radius, symmetry=4),
+        grasp=Grasp(width=2 * radius, depth=2 * radius, height=height, symmetry=4),
     )
 
 
-def tall_box(name: str, rgba: Rgba, width: float = 0.045, height: float = 0.07) -> Body:
+def tall_box(name: str, rgba: Rgba, width: float = 0.045, height: float = 0.06) -> Body:
+    """A box taller than a cube; 6 cm keeps its top below the palm when held at its centre."""
     return Body(
         name=name,
         pos=(0.0, 0.0, height / 2),
         kind="free",
         geoms=(Geom("box", (width / 2, width / 2, height / 2), rgba, name=name),),
-        grasp=Grasp(width=width, symmetry=4),
+        grasp=Grasp(width=width, depth=width, height=height, symmetry=4),
     )
 
 
@@ -75,7 +76,7 @@ def t_block(name: str, rgba: Rgba) -> Body:
             Geom("box", (0.02, 0.04, 0.0225), rgba, name=f"{name}_stem"),
             Geom("box", (0.07, 0.02, 0.0225), rgba, pos=(0.0, 0.06, 0.0), name=f"{name}_bar"),
         ),
-        grasp=Grasp(width=0.04, symmetry=1),
+        grasp=Grasp(width=0.04, depth=0.08, height=0.045, symmetry=1),
     )
 
 

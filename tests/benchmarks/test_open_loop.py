@@ -44,7 +44,7 @@ def _call(end: float, motion: float, grasp: float | None = None, yaw: float | No
 def test_the_summary_bins_by_expert_motion_and_counts_grasps_within_reach():
     calls = [
         _call(0.001, 0.0),
-        _call(0.03, 0.10, grasp=0.010, yaw=0.1),  # within 1.5 cm and 0.26 rad
+        _call(0.03, 0.10, grasp=0.010, yaw=0.1),  # within 1.2 cm and 0.26 rad
         _call(0.05, 0.20, grasp=0.020, yaw=0.1),  # too far
         _call(0.01, 0.10, grasp=0.010, yaw=0.5),  # turned too far
     ]

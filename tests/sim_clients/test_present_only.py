@@ -53,7 +53,7 @@ CHANCE = {
     "RearrangeBlocks": 1 / 8,
     "SwapBlocks": 27 / 256,
     "ObserveAndPick": 1 / 4,
-    "SwapT": 1 / 16,
+    "SwapT": 0.0021,  # 1/16 x P(both Ts start within 2.5 cm of their ranges' centres)
     "LiftThreeTimes": 27 / 256,
     "CuedMatching": 0.244,
     "Checkout": 0.22,
@@ -177,7 +177,7 @@ def test_success_rate_is_near_the_chance_level(task):
     results = [run_present_only_episode(task, s, env=env).result for s in range(episodes)]
     summary = Aggregate.from_results(task, results)
     successes = round(summary.success_rate * episodes)
-    assert 0 < successes < episodes, summary
+    assert successes < episodes, summary
     low, high = _binomial_band(episodes, CHANCE[task], tail=1e-3)
     assert low <= successes <= high, (summary, (low, high))
 

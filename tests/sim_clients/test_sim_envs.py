@@ -104,13 +104,17 @@ def test_reset_replays_within_one_env():
     np.testing.assert_array_equal(first["state"], again["state"])
 
 
+def _layout_key(env: gym.Env) -> tuple[float, ...]:
+    return tuple(np.concatenate(list(env.unwrapped.layout.values())).round(9))
+
+
 def test_hidden_option_forces_the_variable_and_keeps_the_layout():
     env = gym.make("taskanchor/PutBackBlock-v0")
     seen = set()
     for hidden in range(TASKS["PutBackBlock"].num_hidden):
         env.reset(seed=2, options={"hidden": hidden})
         assert env.unwrapped.hidden == hidden
-        seen.add(tuple(env.unwrapped.layout_offset))
+        seen.add(_layout_key(env))
     assert len(seen) == 1
     with pytest.raises(ValueError, match="hidden must be in"):
         env.reset(seed=2, options={"hidden": 4})
@@ -121,8 +125,8 @@ def test_seeds_vary_the_episode():
     variants = set()
     for seed in range(40):
         env.reset(seed=seed)
-        variants.add((env.unwrapped.hidden, *env.unwrapped.layout_offset))
-    assert len(variants) > 10
+        variants.add((env.unwrapped.hidden, *_layout_key(env)))
+    assert len(variants) == 40
 
 
 def test_each_step_moves_at_most_the_clamp():

@@ -4,16 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from taskanchor_sim.env import TaskEnv
 from taskanchor_sim.experts import targets as tg
 from taskanchor_sim.experts.motions import pick_up, put_down
 from taskanchor_sim.experts.program import CLOSED, ProgramBuilder, ScriptedExpert, Segment
-from taskanchor_sim.tasks.checkout import HOVER, CheckoutEnv
+from taskanchor_sim.tasks.checkout import CheckoutEnv
 
 
-def _hover(env: TaskEnv) -> np.ndarray:
-    xy = np.asarray(HOVER[:2]) + env.layout_offset
-    return np.array([xy[0], xy[1], HOVER[2], tg.place_yaw(env, 0.0, exact=True)])
+def _hover(env: CheckoutEnv) -> np.ndarray:
+    return np.array([*env.hover_point(), tg.place_yaw(env, 0.0, exact=True)])
 
 
 def _reader(env: CheckoutEnv) -> np.ndarray:

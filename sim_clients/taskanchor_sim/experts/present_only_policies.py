@@ -17,13 +17,14 @@ success (ANALYSIS.md); "per frame" choices are drawn on replanning frames only:
   continues a valid swap.
 - ObserveAndPick reads the screen colour and the candidates. Home with the screen grey, per
   frame: one of the 4 candidates (every grey replanning frame comes after the hold).
-- SwapT reads both Ts, the parking pad and the layout offset (where the Ts started; only their
-  yaws are unknown once moved). Home holding the blue T: one of 4 yaws for the red T's pose;
-  home holding the red T: one of 4 for the blue T's.
+- SwapT reads both Ts and the parking pad; a T still in its own half of the table (red left,
+  blue right) has not been moved. Once moved, where a T started is unknown: home holding the
+  blue T, it goes to the centre of the red T's range at one of its 4 yaws; home holding the red
+  T, to the centre of the blue T's range at one of 4.
 - LiftThreeTimes reads the white pad and the block. Home, per frame: lift 1/2, else rest.
 - CuedMatching reads whether the hand is in view, the front row and the tray. Home with the
   hand out of view, per frame: wait, or one of the 3 objects with probability `CUED_GO` / 3.
-- Checkout reads the box and its barcode's yaw, the lamp colour, the layout offset (hover and
+- Checkout reads the box and its barcode's yaw, the lamp colour, the scanner (hover and
   reader) and the bin. At the hover: to the reader `TO_READER`, else to the bin. At the reader
   with the lamp dark, per frame: stay `STAY_AT_READER`, else back off to the hover.
 
@@ -42,6 +43,7 @@ from taskanchor_sim.experts.present_only_skills import (
     CLOSED,
     HOME,
     LOWER_YAW,
+    ON_LANE,
     SAME_POSE,
     Branch,
     Decision,
@@ -55,6 +57,7 @@ from taskanchor_sim.experts.present_only_skills import (
     hold,
     in_column,
     lane_fraction,
+    lane_offset,
     lift,
     lower,
     nearest_lane,
@@ -253,22 +256,21 @@ def observe_and_pick(view: PresentView) -> Plan:
 
 def swap_t(view: PresentView) -> Plan:
     red, blue = swap_t_task.FIRST, swap_t_task.SECOND
-    red_zone = np.asarray(swap_t_task.ZONES[red]) + view.layout_offset
-    blue_zone = np.asarray(swap_t_task.ZONES[blue]) + view.layout_offset
+    # The best guesses of where the Ts started, once that is gone: the centres of their ranges.
+    red_guess = np.asarray(swap_t_task.ZONES[red])
+    blue_guess = np.asarray(swap_t_task.ZONES[blue])
     parking = view.xy("parking")
-    red_at_start = view.resting_on(red, red_zone, swap_t_task.POSE_TOLERANCE)
-    blue_at_start = view.resting_on(blue, blue_zone, swap_t_task.POSE_TOLERANCE)
+    red_parked = view.resting_on(red, parking, swap_t_task.PARKING_HALF)
+    red_at_start = view.held != red and not red_parked and view.xy(red)[0] < 0.0
+    blue_at_start = view.held != blue and view.xy(blue)[0] > 0.0
     if view.held == red and blue_at_start:
-        return _park(view, red, red_zone, parking)
+        return _park(view, red, parking)
     if view.held == red:
-        return _via_home(view, red, parking, blue_zone, "home holding the red T")
+        return _via_home(view, red, parking, blue_guess, "home holding the red T")
     if view.held == blue:
-        return _via_home(view, blue, blue_zone, red_zone, "home holding the blue T")
+        return _via_home(view, blue, None, red_guess, "home holding the blue T")
     target = red if red_at_start or not blue_at_start else blue
-    tolerance = swap_t_task.POSE_TOLERANCE
-    swapped = view.resting_on(red, blue_zone, tolerance) and view.resting_on(
-        blue, red_zone, tolerance
-    )
+    swapped = not (red_at_start or red_parked or blue_at_start)
 
     def at_home(view: PresentView) -> Plan:
         # Nothing fails a wrong yaw, so after the second placement there is nothing left to do.
@@ -277,18 +279,20 @@ def swap_t(view: PresentView) -> Plan:
     return empty_hand(view, (red, blue), None, lambda view: target, at_home)
 
 
-def _park(view: PresentView, body: str, start: np.ndarray, parking: np.ndarray) -> Plan:
+def _park(view: PresentView, body: str, parking: np.ndarray) -> Plan:
+    """Up from wherever the T was picked, over to the parking pad, down."""
     if in_column(view, parking):
         return lower(view, body, parking, 0.0)
-    if in_column(view, start) and view.pose[2] < CARRY_Z - SAME_POSE:
+    if view.pose[2] < CARRY_Z - SAME_POSE:
         return lift(view, CARRY_Z)
     return carry(view, column_top(parking, CARRY_Z, 0.0))
 
 
 def _via_home(
-    view: PresentView, body: str, origin: np.ndarray, destination: np.ndarray, label: str
+    view: PresentView, body: str, origin: np.ndarray | None, destination: np.ndarray, label: str
 ) -> Plan:
-    """Up from `origin`, home, then to `destination` at one of the four yaws, drawn at home."""
+    """Up from where it was picked (`origin`, where visible), home, then to `destination` at one
+    of the four yaws, drawn at home."""
     yaws = [wrap_angle(yaw - view.held_yaw) for yaw in swap_t_task.YAWS]
     if at(view, HOME):
         return Decision(
@@ -301,10 +305,12 @@ def _via_home(
         )
     if in_column(view, destination):
         return lower(view, body, destination, view.pose[3])
-    if in_column(view, origin):
-        return lift(view, CARRY_Z) if view.pose[2] < CARRY_Z - SAME_POSE else carry(view, HOME)
+    if view.pose[2] < CARRY_Z - SAME_POSE:
+        return lift(view, CARRY_Z)  # only ever below the carry height just after the pick
     way_out = (HOME, column_top(destination, CARRY_Z, 0.0))
-    if nearest_lane(view, [(column_top(origin, CARRY_Z, 0.0), HOME), way_out]) == 0:
+    if origin is not None and in_column(view, origin):
+        return carry(view, HOME)
+    if lane_offset(view, way_out) > ON_LANE:
         return carry(view, HOME)
     # On the way out the yaw turns in proportion to the distance covered: it names the target.
     fraction = lane_fraction(view, way_out)
@@ -337,19 +343,14 @@ def lift_three_times(view: PresentView) -> Plan:
 
 
 def cued_matching(view: PresentView) -> Plan:
-    offset = view.layout_offset
-    origins = {
-        f"object{i}": np.array([x, cued_matching_task.PICK_Y]) + offset
-        for i, x in enumerate(cued_matching_task.ROW_X)
-    }
     tray = view.xy("tray")
     if view.held is not None:
         if in_column(view, tray) and yaw_is(view, LOWER_YAW):
             return lower(view, view.held, tray, LOWER_YAW)
-        if in_column(view, origins[view.held]) and view.pose[2] < CARRY_Z - SAME_POSE:
-            return lift(view, CARRY_Z)
+        if view.pose[2] < CARRY_Z - SAME_POSE:
+            return lift(view, CARRY_Z)  # below the carry height only just after the pick
         return carry(view, column_top(tray, CARRY_Z, LOWER_YAW))
-    objects = tuple(origins)
+    objects = tuple(f"object{i}" for i in range(len(cued_matching_task.ROW_X)))
 
     def at_home(view: PresentView) -> Plan:
         if not np.allclose(view.position("hand"), cued_matching_task.HAND_REST):
@@ -369,12 +370,11 @@ def cued_matching(view: PresentView) -> Plan:
 def checkout(view: PresentView) -> Plan:
     if view.held != "box":
         return empty_hand(view, ("box",), None, lambda view: "box", lambda view: pick(view, "box"))
-    offset = view.layout_offset
+    scanner = view.xy("scanner")
     facing = float(np.clip(wrap_angle(-view.held_yaw), -math.pi, math.pi))  # barcode to scanner
-    start = np.asarray(checkout_task.BOX_START) + offset
-    hover = column_top(np.asarray(checkout_task.HOVER[:2]) + offset, checkout_task.HOVER[2], facing)
-    scan_point = checkout_task.SCAN_POINT
-    reader = column_top(np.asarray(scan_point[:2]) + offset, scan_point[2], facing)
+    hover_offset, scan_offset = checkout_task.HOVER, checkout_task.SCAN_POINT
+    hover = column_top(scanner + np.asarray(hover_offset[:2]), hover_offset[2], facing)
+    reader = column_top(scanner + np.asarray(scan_offset[:2]), scan_offset[2], facing)
     above_reader = column_top(reader[:2], hover[2], facing)
     bin_xy = view.xy("bin")
     bin_top = column_top(bin_xy, CARRY_Z, facing)
@@ -399,19 +399,23 @@ def checkout(view: PresentView) -> Plan:
         )
     if at(view, above_reader):
         return carry(view, hover)
-    if in_column(view, start):
-        return lift(view, CARRY_Z) if view.pose[2] < CARRY_Z - SAME_POSE else carry(view, hover)
     if in_column(view, bin_xy):
         return lower(view, "box", bin_xy, view.pose[3])
-    # The way back from the reader goes up first, so it never retraces the way in.
+    on_way_in = lane_offset(view, (hover, reader)) <= ON_LANE
+    on_way_up = lane_offset(view, (reader, above_reader)) <= ON_LANE
+    if view.pose[2] < CARRY_Z - SAME_POSE and not (on_way_in or on_way_up):
+        return lift(view, CARRY_Z)  # just picked up, where the box started (no longer visible)
+    # The way back from the reader goes up first, so it never retraces the way in. Every other
+    # way at carry height leads to the hover: from the pick, or from above the reader.
     lanes = (
-        (column_top(start, CARRY_Z, 0.0), hover),
         (hover, reader),
         (reader, above_reader),
-        (above_reader, hover),
         (hover, bin_top),
     )
-    return carry(view, lanes[nearest_lane(view, lanes)][1])
+    offsets = [lane_offset(view, lane) for lane in lanes]
+    if min(offsets) > ON_LANE:
+        return carry(view, hover)
+    return carry(view, lanes[int(np.argmin(offsets))][1])
 
 
 POLICIES: dict[str, PresentPolicy] = {

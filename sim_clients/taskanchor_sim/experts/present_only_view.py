@@ -4,7 +4,8 @@
 quantities the main and wrist images and the gripper state show at this control step: where
 every object, pad and button cap is, which way it is turned, what the gripper holds (the object
 between its closed fingers, moving with it), and the colours of the screens and lamps right now.
-The layout offset counts as visible because every static body in the scene is shifted by it.
+Fixtures (pads, trays, the scanner, the bin) are visible where they are; where a moved object
+started is not.
 
 It exposes nothing about the past, on purpose: not the hidden variable, the step counter, stage
 progress, nor any event counter (presses, lifts, moves, scans, the scanner's dwell or flash
@@ -43,10 +44,6 @@ class PresentView:
     def held_yaw(self) -> float:
         """Yaw of the held object relative to the gripper."""
         return self._env.gripper.held_yaw
-
-    @property
-    def layout_offset(self) -> np.ndarray:
-        return self._env.layout_offset.copy()
 
     def position(self, body: str) -> np.ndarray:
         return self._env.body_pos(body)

@@ -20,6 +20,7 @@ import numpy as np
 from taskanchor_sim import props
 from taskanchor_sim.env import TaskEnv
 from taskanchor_sim.events import Streak
+from taskanchor_sim.layout import OBJECT_KEEP_OUT, RANGE, Spot
 from taskanchor_sim.poses import yaw_distance
 from taskanchor_sim.scene import Body, Geom
 from taskanchor_sim.tasks.spec import TaskSpec
@@ -37,11 +38,15 @@ SPEC = TaskSpec(
 )
 
 START_YAWS = (math.pi / 2, math.pi, -math.pi / 2)  # box yaw; the barcode is on local +x
-BOX_START = (-0.07, 0.15)
-SCANNER = (0.21, 0.05)
-SCAN_POINT = (0.125, 0.05, 0.08)  # box centre when its barcode is 3 cm from the window
-HOVER = (0.0, 0.05, 0.13)
-BIN = (-0.23, -0.01)
+START_YAW_JITTER = 0.3  # radians either way: the face the barcode is on stays unambiguous
+BOX_START = (-0.07, 0.15)  # centre of the box's range
+SCANNER = (0.20, 0.05)  # centre of the scanner's range
+SCANNER_KEEP_OUT = (0.10, 0.08)  # the scanner and the reader in front of it
+# Relative to the scanner: the box centre when its barcode is 3 cm from the window, and the
+# hover pose in front of it.
+SCAN_POINT = (-0.085, 0.0, 0.08)
+HOVER = (-0.21, 0.0, 0.13)
+BIN = (-0.18, 0.0)  # centre of the bin's range
 BIN_HALF = 0.07
 SCAN_REACH = 0.03  # how close to the scan point the box must be
 BARCODE_TOLERANCE = math.radians(20.0)
@@ -49,9 +54,11 @@ BARCODE_TOLERANCE = math.radians(20.0)
 # again after the flash (which fails). Not shorter than the 10 steps a 20/10/10 policy executes
 # open-loop: a chunk planned on the last lit frame can then always hold until the lamp is dark.
 DWELL = 10
+# Stillness, from the expert's own motion at the reader (docs/benchmark-rules.md): held still
+# the box moves at most 1.7e-6 m per step, moving it at least 14.6 mm.
 STEADY = 0.002  # metres per control step under which the box counts as held steadily
 FLASH = 20  # control steps the lamp stays green
-FLASH_STILL = 0.015  # metres the box may move during the flash
+FLASH_STILL = 0.01  # metres the box may move during the flash
 LAMP_OFF = props.NEUTRAL
 LAMP_ON = (0.1, 1.0, 0.2, 1.0)
 LIFT_HEIGHT = 0.03
@@ -82,7 +89,7 @@ def _box() -> Body:
             ),
             *stripes,
         ),
-        grasp=props.Grasp(width=2 * half, symmetry=4),
+        grasp=props.Grasp(width=2 * half, depth=2 * half, height=2 * half, symmetry=4),
     )
 
 
@@ -113,12 +120,18 @@ def _scanner() -> Body:
 
 class CheckoutEnv(TaskEnv):
     task = SPEC
+    spots = (
+        Spot("scanner", SCANNER, RANGE, SCANNER_KEEP_OUT),
+        Spot("box", BOX_START, RANGE, OBJECT_KEEP_OUT, (-START_YAW_JITTER, START_YAW_JITTER)),
+        Spot("bin", BIN, RANGE, (BIN_HALF + 0.01, BIN_HALF + 0.01)),
+    )
 
     def build_bodies(self) -> tuple[Body, ...]:
         return (_scanner(), props.bin_box("bin", BIN, BIN_HALF), _box())
 
     def setup_episode(self, hidden: int) -> None:
-        self.place_free("box", np.asarray(BOX_START) + self.layout_offset, START_YAWS[hidden])
+        box = self.layout["box"]
+        self.place_free("box", box[:2], START_YAWS[hidden] + float(box[2]))
         self.scans = 0
         self._dwell = Streak()
         self._flash_left = 0
@@ -130,7 +143,13 @@ class CheckoutEnv(TaskEnv):
         return self._flash_left > 0
 
     def scan_point(self) -> np.ndarray:
-        return np.array([*(np.asarray(SCAN_POINT[:2]) + self.layout_offset), SCAN_POINT[2]])
+        return self._near_scanner(SCAN_POINT)
+
+    def hover_point(self) -> np.ndarray:
+        return self._near_scanner(HOVER)
+
+    def _near_scanner(self, offset: tuple[float, float, float]) -> np.ndarray:
+        return np.append(self.body_pos("scanner")[:2], 0.0) + np.asarray(offset)
 
     def barcode_facing_scanner(self) -> bool:
         return yaw_distance(self.body_yaw("box"), 0.0) < BARCODE_TOLERANCE

@@ -19,6 +19,7 @@ import numpy as np
 
 from taskanchor_sim import gripper, props
 from taskanchor_sim.env import TaskEnv
+from taskanchor_sim.layout import OBJECT_KEEP_OUT, QUARTER_TURN, RANGE, Layout, Spot
 from taskanchor_sim.scene import Body, Geom
 from taskanchor_sim.tasks.spec import TaskSpec
 
@@ -33,11 +34,12 @@ SPEC = TaskSpec(
     hidden_doc="index of the object the hand lifts (0 red cube, 1 green cylinder, 2 blue box)",
 )
 
-ROW_X = (-0.13, 0.0, 0.13)
+ROW_X = (-0.13, 0.0, 0.13)  # centres of the ranges; the x ranges keep the order in each row
 CUE_Y = 0.22
 PICK_Y = 0.06
-TRAY = (0.22, -0.05)
+TRAY = (0.18, -0.05)
 TRAY_HALF = 0.06
+SHELF_HALF = (0.2, 0.045)
 SKIN = (0.93, 0.74, 0.60, 1.0)
 HAND_REST = (0.0, 0.62, 0.62)  # behind and above the table, outside the main camera's view
 HAND_HOVER_Z = 0.24
@@ -55,7 +57,7 @@ HAND_SCRIPT = (
 # The script takes 48 steps; the last replanning frame that still shows the hand is 40 when
 # replanning every 10 steps and 30 when every 30, one executed chunk or more before the end.
 HOLD_STEPS = 60
-HOLD_STILL = 0.03
+HOLD_STILL = 0.03  # metres of drift allowed in the hold, as in ObserveAndPick
 ON_TRAY = 0.045
 
 
@@ -96,12 +98,30 @@ def _hand() -> Body:
 
 class CuedMatchingEnv(TaskEnv):
     task = SPEC
+    spots = (
+        *(
+            Spot(f"cue{i}", (x, CUE_Y), RANGE, OBJECT_KEEP_OUT, QUARTER_TURN)
+            for i, x in enumerate(ROW_X)
+        ),
+        *(
+            Spot(f"object{i}", (x, PICK_Y), RANGE, OBJECT_KEEP_OUT, QUARTER_TURN)
+            for i, x in enumerate(ROW_X)
+        ),
+        Spot("tray", TRAY, RANGE, (TRAY_HALF + 0.005, TRAY_HALF + 0.005)),
+    )
+
+    def draw_layout(self, rng: np.random.Generator) -> Layout:
+        layout = super().draw_layout(rng)
+        # The shelf is only a dark strip under the cue row: it follows the row.
+        cues = np.array([layout[f"cue{i}"][:2] for i in range(len(ROW_X))])
+        layout["shelf"] = np.array([*cues.mean(axis=0), 0.0])
+        return layout
 
     def build_bodies(self) -> tuple[Body, ...]:
         shelf = Body(
             name="shelf",
             pos=(0.0, CUE_Y, props.PAD_THICKNESS),
-            geoms=(Geom("box", (0.2, 0.045, props.PAD_THICKNESS), props.MAT, contact="none"),),
+            geoms=(Geom("box", (*SHELF_HALF, props.PAD_THICKNESS), props.MAT, contact="none"),),
         )
         return (
             shelf,
@@ -112,13 +132,13 @@ class CuedMatchingEnv(TaskEnv):
         )
 
     def setup_episode(self, hidden: int) -> None:
-        offset = self.layout_offset
         self._cue_rest = []
-        for i, x in enumerate(ROW_X):
-            self.place_free(f"object{i}", np.array([x, PICK_Y]) + offset)
-            rest = np.array([x + offset[0], CUE_Y + offset[1], self.model.body(f"cue{i}").pos[2]])
+        for i in range(len(ROW_X)):
+            self.place_drawn(f"object{i}")
+            cue = self.layout[f"cue{i}"]
+            rest = np.array([cue[0], cue[1], self.model.body(f"cue{i}").pos[2]])
             self._cue_rest.append(rest)
-            self.place_mocap(f"cue{i}", rest)
+            self.place_mocap(f"cue{i}", rest, float(cue[2]))
         self._hand_path, self._cue_path = self._script(hidden)
         self.place_mocap("hand", self._hand_path[0])
 
@@ -156,7 +176,8 @@ class CuedMatchingEnv(TaskEnv):
         t = self.t + 1  # the observation after this step
         if t < len(self._hand_path):
             self.place_mocap("hand", self._hand_path[t])
-            self.place_mocap(f"cue{self.hidden}", self._cue_path[t])
+            cue = f"cue{self.hidden}"
+            self.place_mocap(cue, self._cue_path[t], float(self.layout[cue][2]))
 
     def update_progress(self) -> str | None:
         drift = float(np.linalg.norm(self.gripper.pose[:3] - gripper.HOME[:3]))

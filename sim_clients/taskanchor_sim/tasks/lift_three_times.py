@@ -13,6 +13,7 @@ import numpy as np
 from taskanchor_sim import props
 from taskanchor_sim.env import TaskEnv
 from taskanchor_sim.events import RisingEdge, Streak
+from taskanchor_sim.layout import Spot, marker_keep_out
 from taskanchor_sim.scene import Body
 from taskanchor_sim.tasks.spec import TaskSpec
 
@@ -29,18 +30,24 @@ SPEC = TaskSpec(
     ),
 )
 
-PADS = ((-0.12, 0.09), (0.0, 0.09), (0.12, 0.09))
+PADS = ((-0.14, 0.09), (0.0, 0.09), (0.14, 0.09))  # centres of the ranges
+PAD_RANGE = (0.05, 0.08)  # the table is free in front of and behind the row
 PAD_HALF = 0.045
 LIFTS = 3
 LIFT_ON, LIFT_OFF = 0.08, 0.04  # block height above rest that counts as a lift / as lowered
 REST_STEPS = 20  # consecutive still control steps that count as stopping
 REST_MIN_Z = 0.09  # the gripper must be up and away from the block to count as resting
-STILL = 1e-3  # metres (and radians) per step under which the gripper counts as still
+# metres (and radians) per step under which the gripper counts as still: far above the expert's
+# still motion, far below its motion (docs/benchmark-rules.md)
+STILL = 1e-3
 ON_TOLERANCE = 0.03
 
 
 class LiftThreeTimesEnv(TaskEnv):
     task = SPEC
+    spots = tuple(
+        Spot(f"pad{i}", xy, PAD_RANGE, marker_keep_out(PAD_HALF)) for i, xy in enumerate(PADS)
+    )
 
     def build_bodies(self) -> tuple[Body, ...]:
         pads = tuple(

@@ -17,6 +17,7 @@ import numpy as np
 
 from taskanchor_sim import gripper, props
 from taskanchor_sim.env import TaskEnv
+from taskanchor_sim.layout import OBJECT_KEEP_OUT, QUARTER_TURN, RANGE, Spot
 from taskanchor_sim.scene import Body
 from taskanchor_sim.tasks.spec import TaskSpec
 
@@ -32,17 +33,26 @@ SPEC = TaskSpec(
 )
 
 COLOURS = (props.RED, props.GREEN, props.BLUE, props.YELLOW)
+# Centres of the ranges; the x ranges do not overlap, so the order never changes.
 CANDIDATES = ((-0.18, 0.07), (-0.06, 0.07), (0.06, 0.07), (0.18, 0.07))
-SCREEN = (0.0, 0.22)
+SCREEN = (0.0, 0.23)  # the centre of its range, behind the candidates' ranges
 SCREEN_HALF_WIDTH, SCREEN_HALF_HEIGHT = 0.12, 0.07
 CUE_STEPS = 25  # observations 0..24 show the cue: at least two replanning frames at 10 steps
 HOLD_STEPS = 30  # the gripper must hold still until observation 30
-HOLD_STILL = 0.03  # metres the gripper may drift during the hold (RMBench: 3 cm)
+HOLD_STILL = 0.03  # metres of drift allowed in the hold (RMBench: 3 cm; the expert: 8e-9 m still,
+# 4 cm on its first step; docs/benchmark-rules.md)
 LIFT_HEIGHT = 0.10
 
 
 class ObserveAndPickEnv(TaskEnv):
     task = SPEC
+    spots = (
+        *(
+            Spot(f"candidate{i}", xy, RANGE, OBJECT_KEEP_OUT, QUARTER_TURN)
+            for i, xy in enumerate(CANDIDATES)
+        ),
+        Spot("screen_stand", SCREEN, RANGE, (SCREEN_HALF_WIDTH + 0.01, 0.015)),
+    )
 
     def build_bodies(self) -> tuple[Body, ...]:
         blocks = tuple(props.block(f"candidate{i}", rgba) for i, rgba in enumerate(COLOURS))
@@ -52,8 +62,8 @@ class ObserveAndPickEnv(TaskEnv):
         return (screen, *blocks)
 
     def setup_episode(self, hidden: int) -> None:
-        for i, xy in enumerate(CANDIDATES):
-            self.place_free(f"candidate{i}", np.asarray(xy) + self.layout_offset)
+        for i in range(len(CANDIDATES)):
+            self.place_drawn(f"candidate{i}")
         self.set_rgba("screen", COLOURS[hidden])
 
     @property

@@ -13,6 +13,7 @@ import numpy as np
 from taskanchor_sim import props
 from taskanchor_sim.env import TaskEnv
 from taskanchor_sim.events import RisingEdge
+from taskanchor_sim.layout import RANGE, Spot, marker_keep_out
 from taskanchor_sim.scene import Body
 from taskanchor_sim.tasks.spec import TaskSpec
 
@@ -35,16 +36,22 @@ SPEC = TaskSpec(
     hidden_doc="index of the mat the block starts on (0..3)",
 )
 
-MATS = ((-0.15, 0.17), (0.15, 0.17), (-0.15, -0.01), (0.15, -0.01))
+MATS = ((-0.15, 0.17), (0.15, 0.17), (-0.15, -0.01), (0.15, -0.01))  # centres of the ranges
 CENTRE = (0.0, 0.08)
-BUTTON = (0.27, 0.08)  # off to the side: going to press and going to the block start apart
+BUTTON = (0.23, 0.08)  # off to the side: going to press and going to the block start apart
 MAT_HALF = 0.045
+BUTTON_KEEP_OUT = (0.05, 0.05)  # its base is 4.2 cm in radius
 ON_TOLERANCE = 0.03  # "on a mat / on the pad" (RMBench uses 3 cm)
 LIFT_HEIGHT = 0.03
 
 
 class PutBackBlockEnv(TaskEnv):
     task = SPEC
+    spots = (
+        *(Spot(f"mat{i}", xy, RANGE, marker_keep_out(MAT_HALF)) for i, xy in enumerate(MATS)),
+        Spot("centre", CENTRE, RANGE, marker_keep_out(MAT_HALF)),
+        Spot("button", BUTTON, RANGE, BUTTON_KEEP_OUT),
+    )
 
     def build_bodies(self) -> tuple[Body, ...]:
         mats = tuple(props.pad(f"mat{i}", xy, MAT_HALF, props.MAT) for i, xy in enumerate(MATS))

@@ -14,6 +14,7 @@ import numpy as np
 from taskanchor_sim import props
 from taskanchor_sim.env import TaskEnv
 from taskanchor_sim.events import RisingEdge
+from taskanchor_sim.layout import RANGE, Spot, marker_keep_out
 from taskanchor_sim.scene import Body
 from taskanchor_sim.tasks.spec import TaskSpec
 
@@ -35,10 +36,11 @@ SPEC = TaskSpec(
     hidden_doc="which mat the second block starts on (0 = left, 1 = right)",
 )
 
-MATS = ((-0.16, 0.12), (0.16, 0.12))
-MIDDLE = (0.0, 0.12)
-BUTTON = (0.0, 0.27)  # straight ahead: pressing and fetching a block start off differently
+MATS = ((-0.16, 0.10), (0.16, 0.10))  # centres of the ranges
+MIDDLE = (0.0, 0.10)
+BUTTON = (0.0, 0.245)  # straight ahead: pressing and fetching a block start off differently
 MAT_HALF = 0.045
+BUTTON_KEEP_OUT = (0.05, 0.05)  # its base is 4.2 cm in radius
 ON_TOLERANCE = 0.03
 LIFT_HEIGHT = 0.03
 
@@ -48,6 +50,11 @@ MAT_BLOCK = "block_mat"  # starts on mat `hidden`, goes to the middle after the 
 
 class RearrangeBlocksEnv(TaskEnv):
     task = SPEC
+    spots = (
+        *(Spot(f"mat{i}", xy, RANGE, marker_keep_out(MAT_HALF)) for i, xy in enumerate(MATS)),
+        Spot("middle", MIDDLE, RANGE, marker_keep_out(MAT_HALF)),
+        Spot("button", BUTTON, RANGE, BUTTON_KEEP_OUT),
+    )
 
     def build_bodies(self) -> tuple[Body, ...]:
         return (

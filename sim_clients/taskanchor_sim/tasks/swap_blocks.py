@@ -20,6 +20,7 @@ import numpy as np
 from taskanchor_sim import props
 from taskanchor_sim.env import TaskEnv
 from taskanchor_sim.events import RisingEdge
+from taskanchor_sim.layout import RANGE, Spot, marker_keep_out
 from taskanchor_sim.scene import Body
 from taskanchor_sim.tasks.spec import TaskSpec
 
@@ -35,8 +36,9 @@ SPEC = TaskSpec(
     hidden_doc="index of the tray that starts empty (0 = left, 1 = middle, 2 = right)",
 )
 
-TRAYS = ((-0.16, 0.12), (0.0, 0.12), (0.16, 0.12))
-BUTTON = (0.24, -0.03)
+TRAYS = ((-0.16, 0.12), (0.0, 0.12), (0.16, 0.12))  # centres of the ranges, left to right
+BUTTON = (0.21, -0.02)
+BUTTON_KEEP_OUT = (0.05, 0.05)  # its base is 4.2 cm in radius
 TRAY_HALF = 0.05
 ON_TRAY = 0.035  # a block counts as on a tray when its centre is this close to the tray's
 BLOCKS = ("block_a", "block_b")  # block_a starts on the left-most occupied tray
@@ -52,6 +54,11 @@ class TrayMove:
 
 class SwapBlocksEnv(TaskEnv):
     task = SPEC
+    # The trays' x ranges do not overlap, so tray 0 is always the left-most.
+    spots = (
+        *(Spot(f"tray{i}", xy, RANGE, marker_keep_out(TRAY_HALF)) for i, xy in enumerate(TRAYS)),
+        Spot("button", BUTTON, RANGE, BUTTON_KEEP_OUT),
+    )
 
     def build_bodies(self) -> tuple[Body, ...]:
         trays = tuple(
