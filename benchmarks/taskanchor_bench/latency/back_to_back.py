@@ -54,6 +54,6 @@ def act_back_to_back(run: Run) -> dict[str, Any]:
             ended = time.monotonic()
             if window[0] <= ended <= window[1]:
                 calls.append((now, ended))
-        cpu_s = time.process_time() - (cpu_at_window or time.process_time())
+        cpu_s = 0.0 if cpu_at_window is None else time.process_time() - cpu_at_window
         session.close()
     return {"calls": calls, "cpu_s": cpu_s}
