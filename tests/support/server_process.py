@@ -19,6 +19,15 @@ def free_port() -> int:
         return sock.getsockname()[1]
 
 
+def server_errors(http_url: str) -> list[str]:
+    """The server's 5xx counters as their /metrics lines. Read them before and after the work a
+    test checks: /readyz answers 503 while the model loads, which `wait_until_ready` sees."""
+    return [
+        line for line in httpx.get(f"{http_url}/metrics").text.splitlines()
+        if line.startswith("taskanchor_requests_total{") and 'status="5' in line
+    ]  # fmt: skip
+
+
 def wait_until_ready(process: subprocess.Popen, http_url: str, log: Path) -> None:
     """Poll `GET /readyz` until 200; fail with the server's log if it exits or times out."""
     deadline = time.monotonic() + READY_TIMEOUT_S

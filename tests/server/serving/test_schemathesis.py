@@ -12,8 +12,8 @@ import subprocess
 import sys
 from pathlib import Path
 
-import httpx
 import pytest
+from support.server_process import server_errors
 
 TESTS = Path(__file__).resolve().parents[2]
 ST = Path(sys.executable).parent / "st"
@@ -41,23 +41,15 @@ def _schemathesis(server, tmp_path: Path, max_examples: int) -> dict:
     return result
 
 
-def _server_errors(metrics: str) -> list[str]:
-    return [
-        line
-        for line in metrics.splitlines()
-        if line.startswith("taskanchor_requests_total{") and 'status="5' in line
-    ]
-
-
 def _check(server, tmp_path: Path, max_examples: int, at_least: int) -> None:
+    before = server_errors(server.http_url)
     result = _schemathesis(server, tmp_path, max_examples)
     cases = result["test_cases"]
     assert cases["generated"] >= at_least, cases
     assert (cases["with_failures"], cases["errored"], result["failures"]) == (0, 0, [])
     assert result["operations"]["tested"] == result["operations"]["total"] == 9
     assert result["msgpack_bodies"] >= 100  # both encodings were sent
-    metrics = httpx.get(f"{server.http_url}/metrics").text
-    assert _server_errors(metrics) == []
+    assert server_errors(server.http_url) == before
     assert "Traceback" not in server.output()
 
 

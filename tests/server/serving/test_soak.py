@@ -18,6 +18,7 @@ from pathlib import Path
 import httpx
 import numpy as np
 import pytest
+from support.server_process import server_errors
 from support.tiny_policy import tiny_observation
 
 from taskanchor_client import codec
@@ -76,17 +77,8 @@ def _episode(url: str, index: int, steps: int) -> Episode:
     return episode
 
 
-def _server_errors(url: str) -> list[str]:
-    """The server's 5xx counters, as their /metrics lines."""
-    return [
-        line for line in httpx.get(f"{url}/metrics").text.splitlines()
-        if line.startswith("taskanchor_requests_total{") and 'status="5' in line
-    ]  # fmt: skip
-
-
 def soak(url: str, sessions: int, steps: int) -> dict[str, float]:
-    # /readyz answers 503 while the model loads: the start-up polls are not the soak's
-    before = _server_errors(url)
+    before = server_errors(url)
     started = time.perf_counter()
     with ThreadPoolExecutor(sessions) as pool:
         episodes = list(pool.map(lambda i: _episode(url, i, steps), range(sessions)))
@@ -94,7 +86,7 @@ def soak(url: str, sessions: int, steps: int) -> dict[str, float]:
     for episode in episodes:
         info = httpx.get(f"{url}/v1/sessions/{episode.session_id}").json()
         assert (info["memory_frames"], info["next_step"]) == (steps, steps), info
-    assert _server_errors(url) == before
+    assert server_errors(url) == before
     latencies = np.array([s for e in episodes for s in e.latencies_s]) * 1000.0
     return {
         "sessions": sessions,
