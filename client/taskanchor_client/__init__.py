@@ -1,4 +1,4 @@
-"""taskanchor-client: the thin client of the TaskAnchor policy server (numpy, msgpack, httpx).
+"""taskanchor-client: the thin client of the TaskAnchor policy server (numpy, msgpack).
 
     connect(url) -> PolicyClient            HTTP ("http://host:8000") or gRPC ("grpc://host:50051")
     client.create_session(instruction) -> PolicySession

@@ -1,4 +1,4 @@
-"""The HTTP transport: `HttpPolicyClient` over httpx (synchronous), msgpack or JSON bodies.
+"""The HTTP transport: `HttpPolicyClient` (synchronous, keep-alive), msgpack or JSON bodies.
 
 Endpoints (docs/protocol.md): `POST /v1/sessions`, `GET|DELETE /v1/sessions/{id}`,
 `POST /v1/sessions/{id}/act`, `GET /v1/metadata`, `GET /healthz`, `GET /readyz`.
@@ -11,16 +11,14 @@ from collections.abc import Callable
 from typing import Any, Literal
 from urllib.parse import quote
 
-import httpx
-
 from taskanchor_client.codec import json_dumps, json_loads, packb, unpackb
 from taskanchor_client.errors import (
     PolicyServerError,
     SessionNotFound,
-    TransportError,
     error_from_http,
     parse_reply,
 )
+from taskanchor_client.http_connection import ConnectionPool, HttpRequest, HttpResponse, Send
 from taskanchor_client.retry import (
     RetryPolicy,
     call_with_retry,
@@ -35,15 +33,14 @@ Encoding = Literal["msgpack", "json"]
 _CONTENT_TYPES: dict[str, str] = {"msgpack": "application/msgpack", "json": "application/json"}
 
 
-def _decode(response: httpx.Response) -> Any:
+def _decode(response: HttpResponse) -> Any:
     """The body by its content type: msgpack, JSON, None when empty, else the text."""
-    if not response.content:
+    if not response.body:
         return None
-    content_type = response.headers.get("content-type", "").split(";")[0].strip()
-    if content_type == _CONTENT_TYPES["msgpack"]:
-        return unpackb(response.content)
-    if content_type == _CONTENT_TYPES["json"]:
-        return json_loads(response.content)
+    if response.content_type == _CONTENT_TYPES["msgpack"]:
+        return unpackb(response.body)
+    if response.content_type == _CONTENT_TYPES["json"]:
+        return json_loads(response.body)
     return response.text
 
 
@@ -58,8 +55,8 @@ class HttpPolicyClient(PolicyClient):
     api_key: sent as `Authorization: Bearer <key>` (not to /healthz and /readyz).
     encoding: "msgpack" (raw array bytes, the default) or "json" (nested lists).
     timeout: seconds per attempt; or pass `retry=RetryPolicy(...)` for the whole retry policy.
-    httpx_transport: an `httpx.BaseTransport` to use instead of the network (tests use
-    `httpx.MockTransport`).
+    send: a function `HttpRequest -> HttpResponse` to use instead of the network (tests pass a
+    fake server); by default keep-alive connections (`http_connection.ConnectionPool`).
     """
 
     def __init__(
@@ -70,7 +67,7 @@ class HttpPolicyClient(PolicyClient):
         encoding: Encoding = "msgpack",
         timeout: float | None = None,
         retry: RetryPolicy | None = None,
-        httpx_transport: httpx.BaseTransport | None = None,
+        send: Send | None = None,
     ) -> None:
         if encoding not in _CONTENT_TYPES:
             raise ValueError(f"encoding must be 'msgpack' or 'json', got {encoding!r}")
@@ -78,9 +75,11 @@ class HttpPolicyClient(PolicyClient):
         self.encoding: Encoding = encoding
         self.retry = retry_policy_for(timeout, retry)
         self._auth = {"Authorization": f"Bearer {api_key}"} if api_key else {}
-        self._http = httpx.Client(
-            base_url=self.base_url, timeout=self.retry.timeout_s, transport=httpx_transport
-        )
+        self._pool: ConnectionPool | None = None
+        if send is None:
+            self._pool = ConnectionPool(self.base_url)
+            send = self._pool.send
+        self._send = send
 
     def encode(self, body: object) -> bytes:
         """A request body in the client's encoding."""
@@ -100,26 +99,13 @@ class HttpPolicyClient(PolicyClient):
         headers = {"Accept": media, **(self._auth if authorize else {})}
         if content is not None:
             headers["Content-Type"] = media
-        try:
-            response = self._http.request(
-                method, path, content=content, headers=headers, timeout=timeout_s
-            )
-        except (httpx.ConnectError, httpx.ConnectTimeout, httpx.PoolTimeout) as error:
-            raise TransportError(
-                f"cannot connect to {self.base_url}: {error}", connected=False
-            ) from error
-        except httpx.TimeoutException as error:
-            raise TransportError(
-                f"{method} {path}: no reply within {timeout_s} s ({type(error).__name__})"
-            ) from error
-        except httpx.TransportError as error:
-            raise TransportError(f"{method} {path}: connection failed: {error!r}") from error
-        if response.status_code >= 400:
+        response = self._send(HttpRequest(method, path, headers, content, timeout_s))
+        if response.status >= 400:
             try:
                 body = _decode(response)
             except ValueError:
                 body = response.text
-            raise error_from_http(response.status_code, body)
+            raise error_from_http(response.status, body)
         return parse_reply(_decode, response, f"{method} {path}")
 
     def retried_request(
@@ -182,7 +168,8 @@ class HttpPolicyClient(PolicyClient):
         return None
 
     def close(self) -> None:
-        self._http.close()
+        if self._pool is not None:
+            self._pool.close()
 
     def __repr__(self) -> str:
         return f"HttpPolicyClient({self.base_url!r}, encoding={self.encoding!r})"

@@ -1,26 +1,28 @@
-"""HttpPolicyClient against a fake protocol server on httpx.MockTransport (and one real socket)."""
+"""HttpPolicyClient against a fake protocol server in place of the network, and on real sockets."""
 
+import contextlib
 import http.server
 import threading
 import time
 from typing import ClassVar
 
-import httpx
 import numpy as np
 import pytest
 
 from taskanchor_client import codec, errors
 from taskanchor_client.http import HttpPolicyClient
+from taskanchor_client.http_connection import HttpRequest, HttpResponse
 from taskanchor_client.retry import RetryPolicy
 
 FAST = RetryPolicy(attempts=3, base_delay_s=0.001, max_delay_s=0.002, timeout_s=1.5)
+REFUSED = errors.TransportError("cannot connect to http://policy: refused", connected=False)
 
 
 class FakeServer:
     """The protocol's session and step rules, enough to test the client.
 
-    failures: per (method, path), a list of actions for the next requests: an httpx exception
-    to raise *before* handling, ("after", exc) to handle the request and then lose the reply,
+    failures: per (method, path), a list of actions for the next requests: a `TransportError`
+    to raise *before* handling, ("after", error) to handle the request and then lose the reply,
     or an int status to answer with an error body.
     """
 
@@ -28,32 +30,28 @@ class FakeServer:
         self.wire = wire
         self.content_type = content_type
         self.sessions: dict[str, dict] = {}
-        self.requests: list[httpx.Request] = []
+        self.requests: list[HttpRequest] = []
         self.failures: dict[tuple[str, str], list] = {}
         self.ready = True
 
     def _reply(self, status, body=None):
         if body is None:
-            return httpx.Response(status)
+            return HttpResponse(status, "", b"")
         if self.content_type == "application/msgpack":
-            return httpx.Response(status, content=codec.packb(body), headers=self._ct)
-        return httpx.Response(status, content=codec.json_dumps(body), headers=self._ct)
-
-    @property
-    def _ct(self):
-        return {"content-type": self.content_type}
+            return HttpResponse(status, self.content_type, codec.packb(body))
+        return HttpResponse(status, self.content_type, codec.json_dumps(body))
 
     def _error(self, status, code, message, **extra):
         return self._reply(status, {"error": {"code": code, "message": message, **extra}})
 
     def _decode(self, request):
-        if request.headers["content-type"] == "application/msgpack":
-            return codec.unpackb(request.content)
-        return codec.json_loads(request.content)
+        if request.headers["Content-Type"] == "application/msgpack":
+            return codec.unpackb(request.body)
+        return codec.json_loads(request.body)
 
-    def __call__(self, request: httpx.Request) -> httpx.Response:
+    def __call__(self, request: HttpRequest) -> HttpResponse:
         self.requests.append(request)
-        key = (request.method, request.url.path)
+        key = (request.method, request.path)
         planned = self.failures.get(key)
         action = planned.pop(0) if planned else None
         if isinstance(action, Exception):
@@ -66,7 +64,7 @@ class FakeServer:
         return response
 
     def _handle(self, request):
-        path, method = request.url.path, request.method
+        path, method = request.path, request.method
         if path == "/readyz":
             return self._reply(200 if self.ready else 503, {"ready": self.ready})
         if path == "/healthz":
@@ -95,7 +93,7 @@ class FakeServer:
         body = self._decode(request)
         step = body["step"]
         if step in session["replies"]:
-            if session["bodies"][step] != request.content:
+            if session["bodies"][step] != request.body:
                 return self._error(409, "step_conflict", f"observation of step {step} differs")
             return self._reply(200, {**session["replies"][step], "replayed": True})
         if step != info["next_step"]:
@@ -109,7 +107,7 @@ class FakeServer:
         if state.shape != (5,):
             return self._error(422, "invalid_observation", f"state has shape {state.shape}")
         reply = self.wire.act(parts[3], step)
-        session["replies"][step], session["bodies"][step] = reply, request.content
+        session["replies"][step], session["bodies"][step] = reply, request.body
         info["next_step"] += 1
         info["memory_frames"] += 1
         return self._reply(200, reply)
@@ -122,11 +120,11 @@ def server(wire):
 
 def _client(server, **kwargs):
     kwargs.setdefault("retry", FAST)
-    return HttpPolicyClient("http://policy", httpx_transport=httpx.MockTransport(server), **kwargs)
+    return HttpPolicyClient("http://policy", send=server, **kwargs)
 
 
 def _act_requests(server):
-    return [r for r in server.requests if r.url.path.endswith("/act")]
+    return [r for r in server.requests if r.path.endswith("/act")]
 
 
 def test_session_numbers_steps_and_closes(server, observation):
@@ -141,11 +139,11 @@ def test_session_numbers_steps_and_closes(server, observation):
     assert results[2].actions.dtype == np.float32 and results[2].actions.shape == (20, 5)
     np.testing.assert_array_equal(results[2].actions, np.full((20, 5), 2, np.float32))
     assert info.next_step == 3 and info.memory_frames == 3
-    assert [codec.unpackb(r.content)["step"] for r in _act_requests(server)] == [0, 1, 2]
-    create = codec.unpackb(server.requests[1].content)
+    assert [codec.unpackb(r.body)["step"] for r in _act_requests(server)] == [0, 1, 2]
+    create = codec.unpackb(server.requests[1].body)
     assert create == {"instruction": "put the block back", "seed": 3}
-    assert all(r.headers["authorization"] == "Bearer k3y" for r in server.requests)
-    assert all(r.headers["content-type"] == "application/msgpack" for r in _act_requests(server))
+    assert all(r.headers["Authorization"] == "Bearer k3y" for r in server.requests)
+    assert all(r.headers["Content-Type"] == "application/msgpack" for r in _act_requests(server))
 
 
 def test_timeout_before_the_server_answers_retries_the_same_step(server, observation):
@@ -153,13 +151,13 @@ def test_timeout_before_the_server_answers_retries_the_same_step(server, observa
     session = client.create_session("task")
     session.act(observation)
     server.failures[("POST", f"/v1/sessions/{session.session_id}/act")] = [
-        httpx.ReadTimeout("slow")
+        errors.TransportError("no reply within 1.5 s")
     ]
     result = session.act(observation)
     acts = _act_requests(server)
     assert result.step == 1 and result.attempts == 2 and not result.replayed
-    assert [codec.unpackb(r.content)["step"] for r in acts] == [0, 1, 1]
-    assert acts[1].content == acts[2].content  # the same bytes, encoded once
+    assert [codec.unpackb(r.body)["step"] for r in acts] == [0, 1, 1]
+    assert acts[1].body == acts[2].body  # the same bytes, encoded once
     assert session.next_step == 2
 
 
@@ -167,7 +165,7 @@ def test_lost_reply_is_replayed_without_a_second_memory_frame(server, observatio
     client = _client(server)
     session = client.create_session("task")
     path = f"/v1/sessions/{session.session_id}/act"
-    server.failures[("POST", path)] = [("after", httpx.RemoteProtocolError("connection dropped"))]
+    server.failures[("POST", path)] = [("after", errors.TransportError("connection dropped"))]
     result = session.act(observation)
     assert result.step == 0 and result.replayed and result.attempts == 2
     assert server.sessions[session.session_id]["info"]["memory_frames"] == 1
@@ -178,7 +176,7 @@ def test_exhausted_retries_raise_transport_error_and_keep_the_step(server, obser
     client = _client(server)
     session = client.create_session("task")
     path = f"/v1/sessions/{session.session_id}/act"
-    server.failures[("POST", path)] = [httpx.ConnectError("refused")] * FAST.attempts
+    server.failures[("POST", path)] = [REFUSED] * FAST.attempts
     with pytest.raises(errors.TransportError, match="gave up after 3 attempt") as info:
         session.act(observation)
     assert info.value.attempts == 3 and not info.value.connected
@@ -246,17 +244,17 @@ def test_json_encoding(wire, observation):
     session = client.create_session("task")
     result = session.act(observation)
     request = _act_requests(server)[0]
-    assert request.headers["content-type"] == "application/json"
-    body = codec.json_loads(request.content)
+    assert request.headers["Content-Type"] == "application/json"
+    body = codec.json_loads(request.body)
     assert body["observation"]["images"]["main"] == observation["images"]["main"].tolist()
     assert result.actions.dtype == np.float32 and result.actions.shape == (20, 5)
 
 
 def test_create_session_is_retried_only_when_unsent(server):
     client = _client(server)
-    server.failures[("POST", "/v1/sessions")] = [httpx.ConnectError("refused")]
+    server.failures[("POST", "/v1/sessions")] = [REFUSED]
     assert client.create_session("task").session_id == "s-1"
-    server.failures[("POST", "/v1/sessions")] = [("after", httpx.ReadTimeout("lost"))]
+    server.failures[("POST", "/v1/sessions")] = [("after", errors.TransportError("no reply"))]
     with pytest.raises(errors.TransportError):
         client.create_session("task")  # it may exist now: a retry could make a second one
     assert len(server.sessions) == 2
@@ -265,7 +263,7 @@ def test_create_session_is_retried_only_when_unsent(server):
 def test_timeout_is_applied_per_attempt(server):
     client = _client(server, retry=RetryPolicy(timeout_s=0.25))
     client.metadata()
-    assert server.requests[-1].extensions["timeout"]["read"] == 0.25
+    assert server.requests[-1].timeout_s == 0.25
     assert _client(server, retry=None, timeout=3.0).retry.timeout_s == 3.0
 
 
@@ -278,17 +276,15 @@ def test_health_and_readiness(server):
     server.failures[("GET", "/readyz")] = [503, 503]
     server.ready = True
     client.wait_until_ready(timeout_s=5, poll_s=0.01)
-    probes = [r for r in server.requests if r.url.path in ("/readyz", "/healthz")]
-    assert probes and all("authorization" not in r.headers for r in probes)
+    probes = [r for r in server.requests if r.path in ("/readyz", "/healthz")]
+    assert probes and all("Authorization" not in r.headers for r in probes)
 
 
 def test_unreachable_server_is_a_transport_error():
     def refuse(request):
-        raise httpx.ConnectError("refused")
+        raise REFUSED
 
-    client = HttpPolicyClient(
-        "http://nowhere", retry=FAST, httpx_transport=httpx.MockTransport(refuse)
-    )
+    client = HttpPolicyClient("http://nowhere", retry=FAST, send=refuse)
     assert not client.ready()
     with pytest.raises(errors.TransportError, match="not reachable") as info:
         client.wait_until_ready(timeout_s=0.02, poll_s=0.01)
@@ -313,10 +309,8 @@ def test_malformed_reply_is_bad_reply(server, observation):
     original = server._handle
 
     def broken(request):
-        if request.url.path.endswith("/act"):
-            return httpx.Response(
-                200, content=b"\xc1", headers={"content-type": "application/msgpack"}
-            )
+        if request.path.endswith("/act"):
+            return HttpResponse(200, "application/msgpack", b"\xc1")
         return original(request)
 
     server._handle = broken
@@ -326,9 +320,9 @@ def test_malformed_reply_is_bad_reply(server, observation):
 
 def test_error_body_that_is_not_the_protocols(server):
     def proxy(request):
-        return httpx.Response(502, text="<html>bad gateway</html>")
+        return HttpResponse(502, "text/html", b"<html>bad gateway</html>")
 
-    client = HttpPolicyClient("http://p", retry=FAST, httpx_transport=httpx.MockTransport(proxy))
+    client = HttpPolicyClient("http://p", retry=FAST, send=proxy)
     with pytest.raises(errors.PolicyServerError, match="HTTP 502: <html>bad gateway"):
         client.metadata()
 
@@ -362,11 +356,12 @@ class _SlowOnce(http.server.BaseHTTPRequestHandler):
                 "replayed": len(self.calls) > 1,
             }
         )
-        self.send_response(200)
-        self.send_header("content-type", "application/msgpack")
-        self.send_header("content-length", str(len(reply)))
-        self.end_headers()
-        self.wfile.write(reply)
+        with contextlib.suppress(BrokenPipeError, ConnectionResetError):  # the client gave up
+            self.send_response(200)
+            self.send_header("content-type", "application/msgpack")
+            self.send_header("content-length", str(len(reply)))
+            self.end_headers()
+            self.wfile.write(reply)
 
     def log_message(self, *args):
         pass
