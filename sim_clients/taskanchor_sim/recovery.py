@@ -4,8 +4,11 @@ A behaviour-cloned policy drifts off the demonstrations' states in closed loop, 
 noise-free demonstrations shows how to come back. Here a trained policy drives each episode in
 this process for a random number of replanning calls; then the task's expert, which followed the
 episode from its first step, takes over. The frames from the handover on, labelled with the
-expert's actions, are written as a LeRobot dataset like `taskanchor-sim record`'s, and stage 1
-trains on them beside the demonstrations (`taskanchor train --recovery DIR`).
+expert's actions, are written as a LeRobot dataset like `taskanchor-sim record`'s, to train on
+beside the demonstrations (`taskanchor-train --data DEMOS --data RECOVERY`). With `from_start`
+every frame is written, the policy's own steps labelled with what the expert would have done
+there and with the task's true progress (DAgger): an episode whole from its first frame is what
+the memory trains on, and it holds the policy's own mistakes, such as a lift that missed.
 """
 
 from __future__ import annotations
@@ -30,9 +33,11 @@ _HANDOVER_STREAM = 11  # separates the handover draws from the episode's own see
 
 @dataclass(frozen=True)
 class RecoveryConfig:
-    """max_handover_calls: the policy runs 1..max executed chunks (uniform) before the handover."""
+    """max_handover_calls: the policy runs 1..max executed chunks (uniform) before the handover;
+    from_start: write the policy's steps too, with the expert's labels (DAgger)."""
 
     max_handover_calls: int = 10
+    from_start: bool = False
 
     def __post_init__(self) -> None:
         if self.max_handover_calls < 1:
@@ -96,7 +101,9 @@ def record_recovery(
                     return executed_prefix(protocol, session.act(observation))
 
                 handover = handover_step(seed, protocol, config)
-                episode = run_handover_episode(task, seed, drive, handover, env=envs[task])
+                episode = run_handover_episode(
+                    task, seed, drive, handover, env=envs[task], from_start=config.from_start
+                )
                 session.close()
                 if not (episode.result.success and episode.frames):
                     failed[task] += 1

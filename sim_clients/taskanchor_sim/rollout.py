@@ -29,7 +29,7 @@ import gymnasium as gym
 import numpy as np
 
 from taskanchor_sim.env import TaskEnv
-from taskanchor_sim.experts import make_expert, make_present_only_expert
+from taskanchor_sim.experts import Tempo, make_expert, make_present_only_expert
 from taskanchor_sim.metrics import EpisodeResult
 from taskanchor_sim.tasks import TASKS
 
@@ -59,6 +59,7 @@ def run_expert_episode(
     *,
     env: TaskEnv | None = None,
     hidden: int | None = None,
+    tempo: bool = False,
 ) -> ExpertEpisode:
     """Run the task's expert for one episode and return every frame.
 
@@ -66,12 +67,12 @@ def run_expert_episode(
     "num_milestones", "coordinate", "success"}`: the observation at step t, the expert's clean
     action for it, and the labels of that observation (coordinate = milestone / M). Pass `env`
     (from `make_env`) to reuse one environment across episodes; `hidden` forces the hidden
-    variable.
+    variable; `tempo` varies the expert's pace, drawn from the seed (`experts.program.Tempo`).
     """
     if action_noise < 0:
         raise ValueError(f"action_noise must be >= 0, got {action_noise}")
     env, obs, info = _reset(task, seed, image_size, env, hidden)
-    expert = make_expert(env)
+    expert = make_expert(env, Tempo(seed) if tempo else None)
     expert.reset()
     noise = np.random.default_rng([seed, _NOISE_STREAM])
     scale = np.array([1.0, 1.0, 1.0, YAW_NOISE_PER_METRE, 0.0]) * action_noise
@@ -112,8 +113,10 @@ def run_handover_episode(
     image_size: int = 96,
     *,
     env: TaskEnv | None = None,
+    from_start: bool = False,
 ) -> ExpertEpisode:
-    """`policy` drives for the first `handover` steps, then the expert; frames from the handover on.
+    """`policy` drives for the first `handover` steps, then the expert; frames from the handover on
+    (`from_start`: every frame, so the policy's own steps carry the expert's labels: DAgger).
 
     `policy(observation)` returns the next actions to execute (a chunk's executed prefix); it is
     called again when they have run. The expert is consulted at every step from the start, so
@@ -138,7 +141,8 @@ def run_handover_episode(
             queued.extend(np.asarray(policy(observation), dtype=np.float32))
         return queued.pop(0)
 
-    return _episode(task, seed, env, obs, info, expert.act, execute, record_from=handover)
+    record_from = 0 if from_start else handover
+    return _episode(task, seed, env, obs, info, expert.act, execute, record_from=record_from)
 
 
 def _reset(

@@ -54,6 +54,22 @@ def test_the_expert_recovers_from_where_a_wandering_policy_left_the_gripper():
     assert episode.frames[0]["milestone"] == 0
 
 
+def test_from_start_the_policys_own_steps_carry_the_experts_labels():
+    """DAgger: the frames the wandering policy drove are written too, each labelled with the
+    expert's action there, and the progress labels are the task's true ones."""
+    far = np.append(gripper.HOME + np.array([0.15, 0.1, 0.0, 0.0]), 0.0).astype(np.float32)
+
+    def wander(observation):
+        return np.repeat(far[None], 10, axis=0)
+
+    episode = run_handover_episode("PutBackBlock", 5, wander, handover=30, from_start=True)
+    assert episode.result.success and len(episode.frames) == episode.result.steps
+    driven = episode.frames[:30]
+    assert all(f["milestone"] == 0 for f in driven)  # the wandering made no progress
+    # each label is the expert's own step, not the detour the policy executed
+    assert all(np.linalg.norm(f["action"][:3] - far[:3]) > 0.01 for f in driven)
+
+
 def test_a_negative_handover_is_refused():
     with pytest.raises(ValueError, match="handover"):
         run_handover_episode("PutBackBlock", 0, lambda obs: np.zeros((1, 5)), handover=-1)

@@ -17,7 +17,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         help="record recovery demonstrations from the states a policy visits",
         description=(
             "A checkpoint drives each episode for 1..N executed chunks, then the scripted expert "
-            "takes over; the frames after the handover are written as a LeRobot v3 dataset."
+            "takes over; the frames after the handover (--from-start: all of them) are written as "
+            "a LeRobot v3 dataset."
         ),
     )
     parser.add_argument("--checkpoint", required=True, help="a checkpoint folder or 'default'")
@@ -36,6 +37,12 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         type=_positive,
         default=10,
         help="the policy runs 1..N executed chunks before the expert takes over (default 10)",
+    )
+    parser.add_argument(
+        "--from-start",
+        action="store_true",
+        help="write every frame, the policy's steps labelled with the expert's actions and the "
+        "true progress (DAgger); the memory's training needs episodes whole from their start",
     )
     parser.add_argument("--threads", type=int, help="torch threads (default: torch's choice)")
     parser.set_defaults(func=run)
@@ -61,7 +68,7 @@ def run(args: argparse.Namespace) -> int:
             args.episodes,
             args.seed_start,
             args.out,
-            RecoveryConfig(max_handover_calls=args.max_handover_calls),
+            RecoveryConfig(max_handover_calls=args.max_handover_calls, from_start=args.from_start),
         )
     except FileExistsError as error:
         raise SystemExit(f"taskanchor-sim record-recovery: {error}") from None
