@@ -29,7 +29,7 @@ import gymnasium as gym
 import numpy as np
 
 from taskanchor_sim.env import TaskEnv
-from taskanchor_sim.experts import Tempo, make_expert, make_present_only_expert
+from taskanchor_sim.experts import make_expert, make_present_only_expert
 from taskanchor_sim.metrics import EpisodeResult
 from taskanchor_sim.tasks import TASKS
 
@@ -59,7 +59,6 @@ def run_expert_episode(
     *,
     env: TaskEnv | None = None,
     hidden: int | None = None,
-    tempo: bool = False,
 ) -> ExpertEpisode:
     """Run the task's expert for one episode and return every frame.
 
@@ -67,12 +66,12 @@ def run_expert_episode(
     "num_milestones", "coordinate", "success"}`: the observation at step t, the expert's clean
     action for it, and the labels of that observation (coordinate = milestone / M). Pass `env`
     (from `make_env`) to reuse one environment across episodes; `hidden` forces the hidden
-    variable; `tempo` varies the expert's pace, drawn from the seed (`experts.program.Tempo`).
+    variable.
     """
     if action_noise < 0:
         raise ValueError(f"action_noise must be >= 0, got {action_noise}")
     env, obs, info = _reset(task, seed, image_size, env, hidden)
-    expert = make_expert(env, Tempo(seed) if tempo else None)
+    expert = make_expert(env)
     expert.reset()
     noise = np.random.default_rng([seed, _NOISE_STREAM])
     scale = np.array([1.0, 1.0, 1.0, YAW_NOISE_PER_METRE, 0.0]) * action_noise

@@ -49,29 +49,6 @@ def test_frames_carry_labels_for_training():
         assert not frame["success"]
 
 
-def _milestone_steps(episode) -> list[int]:
-    milestones = np.array([f["milestone"] for f in episode.frames])
-    return list(np.flatnonzero(np.diff(milestones)) + 1)
-
-
-@pytest.mark.parametrize("task", list(TASKS))
-def test_expert_with_a_varied_tempo_solves_the_task_at_its_own_pace(task):
-    tempo = [run_expert_episode(task, seed, tempo=True) for seed in (0, 1)]
-    assert all(e.result.success for e in tempo), [e.result for e in tempo]
-    clean = run_expert_episode(task, 0)
-    assert len(tempo[0].frames) > len(clean.frames)  # the pace is never above the expert's speed
-    again = run_expert_episode(task, 0, tempo=True)
-    assert _milestone_steps(again) == _milestone_steps(tempo[0])  # drawn from the seed
-
-
-def test_tempo_decouples_elapsed_time_from_progress():
-    """Across seeds, a milestone of the varied-tempo expert falls at far more different times."""
-    task = "LiftThreeTimes"
-    clean = [_milestone_steps(run_expert_episode(task, s))[1] for s in range(6)]
-    tempo = [_milestone_steps(run_expert_episode(task, s, tempo=True))[1] for s in range(6)]
-    assert max(tempo) - min(tempo) > 3 * (max(clean) - min(clean))
-
-
 @pytest.mark.parametrize("task", ["PutBackBlock", "Checkout", "LiftThreeTimes"])
 def test_expert_recovers_from_action_noise(task):
     clean = run_expert_episode(task, seed=6)

@@ -48,15 +48,6 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
             "them, so chunk-predicting policies learn to replay that noise open-loop"
         ),
     )
-    parser.add_argument(
-        "--tempo",
-        action="store_true",
-        help=(
-            "vary the expert's pace, drawn from the seed: each stage at 40-100 %% of the speed, "
-            "0-8 steps of dwell at each decision point, so that elapsed time does not tell the "
-            "task's progress"
-        ),
-    )
     parser.add_argument("--workers", type=_positive, default=1, help="parallel simulator processes")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing dataset")
     parser.set_defaults(func=run)
@@ -73,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
             f"got {args.image_size}"
         )
     jobs = [
-        (name, seed, args.image_size, args.action_noise, args.tempo)
+        (name, seed, args.image_size, args.action_noise)
         for name in names
         for seed in range(args.seed_start, args.seed_start + args.episodes)
     ]
@@ -111,11 +102,9 @@ def _rollouts(jobs: list[tuple], workers: int) -> Iterator[tuple[str, list[dict[
         yield from pool.imap(_rollout, jobs, chunksize=4)
 
 
-def _rollout(
-    job: tuple[str, int, int, float, bool],
-) -> tuple[str, list[dict[str, Any]], bool]:
-    name, seed, image_size, noise, tempo = job
-    episode = run_expert_episode(name, seed, image_size=image_size, action_noise=noise, tempo=tempo)
+def _rollout(job: tuple[str, int, int, float]) -> tuple[str, list[dict[str, Any]], bool]:
+    name, seed, image_size, noise = job
+    episode = run_expert_episode(name, seed, image_size=image_size, action_noise=noise)
     success = episode.result.success
     frames = [frame | {"success": success} for frame in episode.frames]  # an episode-level flag
     return name, frames, success

@@ -18,7 +18,7 @@ from taskanchor_sim.experts.cued_matching import CuedMatchingExpert
 from taskanchor_sim.experts.lift_three_times import LiftThreeTimesExpert
 from taskanchor_sim.experts.observe_and_pick import ObserveAndPickExpert
 from taskanchor_sim.experts.present_only import PresentOnlyExpert, make_present_only_expert
-from taskanchor_sim.experts.program import ScriptedExpert, Tempo
+from taskanchor_sim.experts.program import ScriptedExpert
 from taskanchor_sim.experts.put_back_block import PutBackBlockExpert
 from taskanchor_sim.experts.rearrange_blocks import RearrangeBlocksExpert
 from taskanchor_sim.experts.swap_blocks import SwapBlocksExpert
@@ -36,21 +36,18 @@ EXPERTS: dict[str, type[ScriptedExpert]] = {
 }
 
 
-def make_expert(env: gym.Env, tempo: Tempo | None = None) -> ScriptedExpert:
-    """The expert for `env`'s task; call `reset()` on it after every `env.reset()`.
-
-    With `tempo` its pace varies from move to move (`program.Tempo`)."""
+def make_expert(env: gym.Env) -> ScriptedExpert:
+    """The expert for `env`'s task; call `reset()` on it after every `env.reset()`."""
     task_env = env.unwrapped
     if not isinstance(task_env, TaskEnv):
         raise TypeError(f"not a taskanchor environment: {type(task_env).__name__}")
-    return EXPERTS[task_env.task.name](task_env, tempo)
+    return EXPERTS[task_env.task.name](task_env)
 
 
 __all__ = [
     "EXPERTS",
     "PresentOnlyExpert",
     "ScriptedExpert",
-    "Tempo",
     "make_expert",
     "make_present_only_expert",
 ]

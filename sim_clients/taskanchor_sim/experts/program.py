@@ -9,10 +9,7 @@ the start of that pick, and a grasp that does not close within a few steps re-ap
 
 Motion is piecewise linear in `[x, y, z, yaw]`: each step covers `SPEED` metres (or `TURN_RATE`
 radians when turning dominates), and the final step lands exactly on the waypoint, so every
-visit to `HOME` ends on the identical pose. With a `Tempo`, each stage (from one decision point
-to the next) runs at its own drawn fraction of that speed, each move jittered around it, and
-the expert dwells a drawn number of steps at each decision point, so that the time since the
-start stops telling how far the task has come.
+visit to `HOME` ends on the identical pose.
 """
 
 from __future__ import annotations
@@ -30,35 +27,11 @@ TURN_RATE = 0.25  # radians per control step (the env's clamp is 0.3)
 ARRIVE_POS = 0.01  # a waypoint is reached within this (only matters under action noise)
 ARRIVE_YAW = 0.1
 GRASP_PATIENCE = 6  # steps of closing before a grasp counts as missed
-_TEMPO_STREAM = 13  # separates the tempo draws from the episode's other seed streams
 OPEN = 0.0
 CLOSED = 1.0
 
 PoseFn = Callable[[TaskEnv], np.ndarray]
 Condition = Callable[[TaskEnv], bool]
-
-
-@dataclass(frozen=True)
-class Tempo:
-    """Per-episode variation of the expert's pace, drawn from `seed`.
-
-    slowest: each stage's pace is drawn uniformly in [slowest, 1] x SPEED (and TURN_RATE), and
-    each move's is the stage's times a jitter uniform in [JITTER, 1]; max_dwell: steps held at
-    each decision point, uniform in 0..max_dwell (below every task's resting streak, so a dwell
-    never reads as stopping).
-    """
-
-    JITTER = 0.85
-
-    seed: int
-    slowest: float = 0.4
-    max_dwell: int = 8
-
-    def __post_init__(self) -> None:
-        if not 0.0 < self.slowest <= 1.0:
-            raise ValueError(f"tempo: slowest must be in (0, 1], got {self.slowest}")
-        if self.max_dwell < 0:
-            raise ValueError(f"tempo: max_dwell must be >= 0, got {self.max_dwell}")
 
 
 @dataclass
@@ -75,7 +48,6 @@ class Move:
     restart: int = 0
     until: Condition | None = None
     commanded_arrival: bool = field(default=False, repr=False)
-    pace: float = field(default=1.0, repr=False)  # this visit's fraction of SPEED (Tempo)
 
 
 @dataclass
@@ -110,7 +82,6 @@ class Decision:
 
     label: str
     at: PoseFn
-    dwell: int = field(default=0, repr=False)  # steps still to hold here before going on (Tempo)
 
 
 Segment = Move | Grasp | Release | Wait | Decision
@@ -164,11 +135,8 @@ class ProgramBuilder:
 class ScriptedExpert:
     """Runs a task's program closed-loop. Subclasses implement `program()`."""
 
-    def __init__(self, env: TaskEnv, tempo: Tempo | None = None) -> None:
+    def __init__(self, env: TaskEnv) -> None:
         self.env: TaskEnv = env
-        self.tempo = tempo
-        self._rng = np.random.default_rng([tempo.seed, _TEMPO_STREAM]) if tempo else None
-        self._stage_pace = 1.0
         self._segments: list[Segment] = []
         self._index = 0
         self._hold = gripper.HOME.copy()
@@ -183,8 +151,6 @@ class ScriptedExpert:
         self._index = 0
         self._hold = self.env.gripper.pose
         self._grip = OPEN
-        if self._rng is not None and self.tempo is not None:
-            self._stage_pace = float(self._rng.uniform(self.tempo.slowest, 1.0))
         self._enter()
 
     @property
@@ -218,18 +184,14 @@ class ScriptedExpert:
     def act(self) -> np.ndarray:
         """The next action `[x, y, z, yaw, grip]` (float32)."""
         self._advance()
-        segment = self._current()
-        if isinstance(segment, Decision) and segment.dwell > 0 and self.at_decision_point:
-            segment.dwell -= 1
-            return _action(np.asarray(segment.at(self.env), dtype=float), self._grip)
-        if isinstance(segment, Decision):
+        if isinstance(self._current(), Decision):
             self._index += 1
             self._enter()
             self._advance()
         segment = self._current()
         if isinstance(segment, Move):
             target = np.asarray(segment.to(self.env), dtype=float)
-            pose, arrived = step_towards(self.env.gripper.pose, target, segment.pace)
+            pose, arrived = step_towards(self.env.gripper.pose, target)
             segment.commanded_arrival = segment.commanded_arrival or arrived
             self._grip = segment.grip
             if arrived:
@@ -291,13 +253,8 @@ class ScriptedExpert:
         segment = self._current()
         if isinstance(segment, Move):
             segment.commanded_arrival = False
-            if self._rng is not None:
-                segment.pace = self._stage_pace * float(self._rng.uniform(Tempo.JITTER, 1.0))
         elif isinstance(segment, Grasp):
             segment.steps = 0
-        elif isinstance(segment, Decision) and self._rng is not None and self.tempo is not None:
-            segment.dwell = int(self._rng.integers(0, self.tempo.max_dwell + 1))
-            self._stage_pace = float(self._rng.uniform(self.tempo.slowest, 1.0))
 
 
 def _reached(pose: np.ndarray, target: np.ndarray) -> bool:
@@ -307,16 +264,14 @@ def _reached(pose: np.ndarray, target: np.ndarray) -> bool:
     )
 
 
-def step_towards(
-    pose: np.ndarray, target: np.ndarray, pace: float = 1.0
-) -> tuple[np.ndarray, bool]:
-    """One step at `pace` x SPEED along the straight line to `target`; True if it lands on it."""
+def step_towards(pose: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, bool]:
+    """One constant-speed step along the straight line to `target`; True if it lands on it."""
     delta = target - pose
     distance = float(np.linalg.norm(delta[:3]))
     turn = abs(float(delta[3]))
     fraction = min(
-        pace * SPEED / distance if distance > 0 else np.inf,
-        pace * TURN_RATE / turn if turn > 0 else np.inf,
+        SPEED / distance if distance > 0 else np.inf,
+        TURN_RATE / turn if turn > 0 else np.inf,
     )
     if fraction >= 1.0:
         return target.copy(), True
