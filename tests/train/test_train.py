@@ -64,9 +64,13 @@ def test_quick_training_lowers_the_loss_and_writes_a_loadable_checkpoint(demos, 
     assert (recorded["state_dropout"], recorded["pose_steps"]) == (0.2, 10)
     assert (provenance["recipe"], provenance["overrides"]["twin_weight"]) == ("quick", 0.5)
     assert all(np.isfinite(r["twin_loss"]) for r in _rows(log, "stage2-taskanchor"))
+    assert all(np.isfinite(r["val_twin_loss"]) for r in _rows(log, "stage2-taskanchor"))
 
     policy = load_checkpoint(out)
     assert policy.metadata.trained and policy.metadata.variant == "taskanchor"
+    # the recipe's architecture (the default's visual skip) is what both checkpoints load with
+    assert policy.backbone.config.visual_skip
+    assert load_checkpoint(out / "stage1").backbone.config.visual_skip
     assert (out / "stage1" / "config.json").is_file()
     inputs = PolicyInput(
         images={c.name: np.zeros((96, 96, 3), np.uint8) for c in policy.metadata.cameras},
@@ -79,36 +83,18 @@ def test_quick_training_lowers_the_loss_and_writes_a_loadable_checkpoint(demos, 
     assert reply.actions.shape == (20, 5) and 0 < reply.coordinate < 1 and reply.memory_frames == 1
 
 
-def test_a_visual_skip_model_trains_through_both_stages_and_loads_with_its_architecture(
-    demos, tmp_path
-):
+def test_a_new_architecture_with_a_pretrained_checkpoint_is_refused(demos, tmp_path):
     from taskanchor.backbone import BackboneConfig
     from taskanchor.policy import Variant
     from taskanchor_train import train
 
-    result = train(
-        demos,
-        Variant.TASKANCHOR,
-        tmp_path / "run",
-        dataclasses.replace(QUICK, twin_weight=0.5),
-        progress=False,
-        backbone=BackboneConfig(visual_skip=True),
-    )
-    stage1 = _rows(result.log, "stage1-pose-blanked") + _rows(result.log, "stage1")
-    for rows in (stage1, _rows(result.log, "stage2-taskanchor")):
-        assert rows[-1]["val_action_loss"] < rows[0]["val_action_loss"], rows[0]["stage"]
-    # the twins' loss trained alongside, logged with the validation
-    for row in _rows(result.log, "stage2-taskanchor"):
-        assert np.isfinite(row["val_twin_loss"])
-    for folder in (result.out, result.out / "stage1"):
-        assert load_checkpoint(folder).backbone.config.visual_skip
     with pytest.raises(ValueError, match="brings its own"):
         train(
             demos,
             Variant.REACTIVE,
             tmp_path / "x",
             QUICK,
-            pretrained=result.out / "stage1",
+            pretrained=tmp_path / "stage1",
             backbone=BackboneConfig(visual_skip=True),
         )
 

@@ -95,10 +95,11 @@ RECIPES: dict[str, Recipe] = {
         ),
         Recipe(
             "quick",
-            "a smoke run of both stages in a few dozen updates (tests, CI)",
+            "a smoke run of both stages in a few dozen updates (tests, CI), the default's "
+            "architecture",
             Variant.TASKANCHOR,
             QUICK,
-            visual_skip=False,
+            visual_skip=True,
         ),
     )
 }
