@@ -28,7 +28,7 @@ class HttpRequest:
     path: str  # from the server's root, e.g. "/v1/sessions/s-1/act"
     headers: Mapping[str, str] = field(default_factory=dict)
     body: bytes | None = None
-    timeout_s: float = 10.0  # connect, send and reply together may take at most this per phase
+    timeout_s: float = 10.0  # the most each blocking step (connect, send, a read) may take
 
 
 @dataclass(frozen=True)
