@@ -82,6 +82,14 @@ def test_a_run_that_cannot_train_is_refused(tmp_path, capsys, flags, message):
     assert not out.exists()
 
 
+def test_datasets_of_different_widths_are_refused_in_one_line(demos, wide_demos, tmp_path, capsys):
+    flags = ["--data", str(demos), "--data", str(wide_demos), "--out", str(tmp_path / "run")]
+    with pytest.raises(SystemExit) as exit_:
+        main(["--recipe", "quick", *flags, "--no-progress"])
+    assert exit_.value.code == 2
+    assert "differ in their (state, action) widths" in capsys.readouterr().err
+
+
 def test_an_unknown_recipe_names_the_known_ones(capsys):
     with pytest.raises(SystemExit):
         main(["--recipe", "fast", "--dry-run"])

@@ -7,9 +7,10 @@
 
 The last continues the interrupted run in runs/ta (resume.py): the same command plus --resume.
 
-Exit status: 0 done, or the run to resume had finished (it says so); 2 bad arguments or a run
-that cannot be resumed (one line on stderr says which and why); 130 or 143: SIGINT or SIGTERM
-stopped the run after an update, its state saved (the message says how to resume).
+Exit status: 0 done, or the run to resume had finished (it says so); 2 bad arguments, data it
+cannot train on (widths that differ, say) or a run that cannot be resumed (one line on stderr
+says which and why); 130 or 143: SIGINT or SIGTERM stopped the run after an update, its state
+saved (the message says how to resume).
 """
 
 from __future__ import annotations
@@ -128,7 +129,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error("--policy trains a TaskAnchor adapter on your backbone: no --pretrained")
     try:
         return _train(args, chosen, record)
-    except (ResumeError, CheckpointError) as error:
+    except (ResumeError, CheckpointError, ValueError) as error:  # the data or values refused
         parser.error(str(error))
     except RunFinished as finished:
         print(f"{PROG}: {finished}", file=sys.stderr)

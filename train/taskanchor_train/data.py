@@ -43,6 +43,11 @@ class DemoData:
     def num_frames(self) -> int:
         return int(self.offsets[-1])
 
+    @property
+    def widths(self) -> tuple[int, int]:
+        """(S, A): the state's and the action's number of dimensions."""
+        return self.state.shape[1], self.chunks.shape[2]
+
     def episode_of(self, frames: np.ndarray) -> np.ndarray:
         """The episode id of each frame index."""
         return np.searchsorted(self.offsets, frames, side="right") - 1
@@ -67,6 +72,12 @@ def concatenate(parts: Sequence[DemoData]) -> DemoData:
     first = parts[0]
     if any(p.cameras != first.cameras or p.frame_stride != first.frame_stride for p in parts):
         raise ValueError("datasets differ in cameras or frame stride; they cannot be combined")
+    widths = {p.widths for p in parts}
+    if len(widths) > 1:
+        raise ValueError(
+            f"datasets differ in their (state, action) widths {sorted(widths)}; they cannot be "
+            "combined"
+        )
     instructions = list(first.instructions)
     for part in parts[1:]:
         instructions += [t for t in part.instructions if t not in instructions]

@@ -111,8 +111,9 @@ def train(
     """`data_dir`: one demonstration dataset, or several trained on as one.
     `pretrained`: skip stage 1 and start stage 2 from this stage-1 checkpoint.
     `config.stage2_steps == 0`: stage 1 alone; the result is the checkpoint OUT/stage1.
-    `backbone`: the architecture of a new model (default BackboneConfig()); a pretrained
-    checkpoint brings its own. `record`: more of the checkpoint's training record (the recipe).
+    `backbone`: the architecture of a new model (default BackboneConfig()), whose state and
+    action widths are the data's; a pretrained checkpoint brings its own, and they must match.
+    `record`: more of the checkpoint's training record (the recipe).
     `resume`: continue the interrupted run in `out`, started with the same arguments.
     `save_every`: updates between two saves of the resumable state (also saved at each phase's
     end, and on SIGINT or SIGTERM, which then raise resume.Interrupted).
@@ -160,6 +161,10 @@ def _train_stages(
     reference = load_checkpoint(source) if source else None
     backbone_config = reference.backbone.config if reference else (backbone or BackboneConfig())
     data = concatenate([_load(root, backbone_config, config, progress) for root in data_dirs])
+    if reference is not None:
+        _require_widths(
+            data, reference.backbone.config.state_dim, reference.backbone.config.action_dim, source
+        )
     wall["load_data"] = time.perf_counter() - t
     train_ids, val_ids = data.split(config.val_fraction, config.seed)
     if not len(val_ids):  # nothing held out (--quick): validate on a fixed batch of training data
@@ -240,6 +245,7 @@ def _train_adapter_stage(
         for root in data_dirs
     ]
     data = concatenate(parts)
+    _require_widths(data, spec.state_dim, spec.action_dim, factory)
     wall["load_data"] = time.perf_counter() - t
     policy.metadata = dataclasses.replace(policy.metadata, instructions=data.instructions)
     policy.normalizer.fit(torch.from_numpy(data.state), torch.from_numpy(data.chunks))
@@ -300,7 +306,13 @@ def _stage1(
     resumes in, which builds the same model anew and then loads its state."""
     if start is None:
         backbone_config = BackboneConfig.from_dict(
-            {**backbone_config.to_dict(), "vocabulary": vocabulary_of(data.instructions)}
+            {
+                **backbone_config.to_dict(),
+                "vocabulary": vocabulary_of(data.instructions),
+                # a new model takes the widths of the robot it learns from
+                "state_dim": data.widths[0],
+                "action_dim": data.widths[1],
+            }
         )
     else:
         backbone_config = start.backbone.config
@@ -492,6 +504,14 @@ def _stage2(
         validation,
         progress,
     )
+
+
+def _require_widths(data: DemoData, state_dim: int, action_dim: int, model: object) -> None:
+    if data.widths != (state_dim, action_dim):
+        raise ValueError(
+            f"the data's state and action have {data.widths[0]} and {data.widths[1]} dimensions; "
+            f"{model} takes {state_dim} and {action_dim}"
+        )
 
 
 def _load(root: Path, backbone: BackboneConfig, config: TrainConfig, progress: bool) -> DemoData:
