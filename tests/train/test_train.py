@@ -131,13 +131,12 @@ def test_a_new_model_takes_the_datas_widths_and_a_pretrained_one_must_match(
     from taskanchor.policy import Variant
     from taskanchor_train import train
 
-    wide = wide_demos
     stage1 = dataclasses.replace(_FEW, stage2_steps=0, adapter_warmup_steps=0)
-    run = train(wide, Variant.TASKANCHOR, tmp_path / "wide-run", stage1, progress=False)
+    run = train(wide_demos, Variant.TASKANCHOR, tmp_path / "wide-run", stage1, progress=False)
     policy = load_checkpoint(run.out)
     assert (policy.backbone.config.state_dim, policy.metadata.state_dim) == (7, 7)
     assert policy.backbone.config.action_dim == 5
     with pytest.raises(ValueError, match="state and action have 5 and 5 dimensions"):
         train(demos, Variant.TASKANCHOR, tmp_path / "x", _FEW, pretrained=run.out)
     with pytest.raises(ValueError, match=r"widths \[\(5, 5\), \(7, 5\)\]"):
-        train([demos, wide], Variant.TASKANCHOR, tmp_path / "y", stage1, progress=False)
+        train([demos, wide_demos], Variant.TASKANCHOR, tmp_path / "y", stage1, progress=False)

@@ -506,7 +506,8 @@ def _stage2(
     )
 
 
-def _require_widths(data: DemoData, state_dim: int, action_dim: int, model: object) -> None:
+def _require_widths(data: DemoData, state_dim: int, action_dim: int, model: Path | str) -> None:
+    """`model`: the checkpoint or factory the data must fit, for the message."""
     if data.widths != (state_dim, action_dim):
         raise ValueError(
             f"the data's state and action have {data.widths[0]} and {data.widths[1]} dimensions; "
