@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numpy as np
+
 
 @dataclass
 class RisingEdge:
@@ -45,3 +47,33 @@ class Streak:
     def update(self, holds: bool) -> int:
         self.length = self.length + 1 if holds else 0
         return self.length
+
+
+@dataclass
+class Dwell:
+    """Steps in a row that kept a point within `radius` of where their run began: a rest judged
+    by where the point stays rather than by each step's motion (a hand that trembles in place
+    rests, one that creeps away does not). A run begins where its first step began, so a point
+    held exactly still counts as a `Streak` of still steps does. `start`: the point before the
+    first step."""
+
+    radius: float
+    start: np.ndarray | None = None
+    length: int = 0
+    _anchor: np.ndarray | None = field(default=None, repr=False)
+
+    def update(self, point: np.ndarray, eligible: bool = True) -> int:
+        """Feed the point after one step; a step that leaves the radius starts a new run."""
+        previous, self.start = self.start, np.array(point, dtype=float)
+        if not eligible:
+            self._anchor, self.length = None, 0
+        elif self._anchor is not None and self._near(point, self._anchor):
+            self.length += 1
+        elif previous is not None and self._near(point, previous):
+            self._anchor, self.length = previous, 1
+        else:
+            self._anchor, self.length = self.start, 0
+        return self.length
+
+    def _near(self, point: np.ndarray, anchor: np.ndarray) -> bool:
+        return float(np.linalg.norm(point - anchor)) <= self.radius

@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
-from taskanchor_sim.events import RisingEdge, Streak
+from taskanchor_sim.events import Dwell, RisingEdge, Streak
 from taskanchor_sim.metrics import Aggregate, EpisodeResult
 from taskanchor_sim.stages import StageTracker
 
@@ -72,3 +73,19 @@ def test_rising_edge_counts_with_hysteresis():
 def test_streak():
     streak = Streak()
     assert [streak.update(h) for h in (True, True, False, True)] == [1, 2, 0, 1]
+
+
+def test_dwell_counts_steps_in_place_and_restarts_where_the_point_strays():
+    dwell = Dwell(radius=0.01, start=np.zeros(3))
+    points = ([0, 0, 0], [0.006, 0, 0], [-0.004, 0.005, 0], [0.02, 0, 0], [0.027, 0, 0])
+    assert [dwell.update(np.array(p)) for p in points] == [1, 2, 3, 0, 1]
+    assert dwell.update(np.zeros(3), eligible=False) == 0
+    assert dwell.update(np.zeros(3)) == 1  # the step began where the last point was
+
+
+def test_dwell_counts_exact_stillness_as_a_streak_of_still_steps():
+    dwell, streak = Dwell(radius=0.01, start=np.zeros(3)), Streak()
+    points = [np.zeros(3)] * 3 + [np.full(3, 0.05)] + [np.full(3, 0.05)] * 4
+    assert [dwell.update(p) for p in points] == [streak.update(True) for _ in range(3)] + [
+        streak.update(False)
+    ] + [streak.update(True) for _ in range(4)]

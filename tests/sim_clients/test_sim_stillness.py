@@ -2,9 +2,10 @@
 
 For every rule that asks for stillness, `measure` records, where the rule applies, S (the
 largest motion while the expert holds still) and M (the smallest motion while it moves, as the
-rule sees it: LiftThreeTimes' rest looks at 20 steps in a row, so there M is the smallest
-largest step of any 20 in a row that end while the expert is still moving; 20 that end in its
-final rest start with the short step that arrives there, and rightly count). A threshold must
+rule sees it: LiftThreeTimes' rest looks at where the gripper stays over 20 steps in a row, so
+there M is the smallest drift from its first point of any 20 in a row that end while the expert
+is still moving; 20 that end in its final rest start where the step that arrives there began,
+and rightly count). A threshold must
 pass every still step with a wide margin (at least `STILL_MARGIN` S: a policy imitating the
 expert is never bit-exact) and fail every moving one (below M). docs/benchmark-rules.md gives
 the band measured on 200 training seeds with this same code.
@@ -33,7 +34,7 @@ HOLD_STEPS = {
 # rule -> (task, threshold, what S is measured on, what M is measured on). A box that moves
 # during the flash moves as it does when the expert carries it away from the reader.
 RULES = {
-    "rest": ("LiftThreeTimes", lift_three_times.STILL, "rest", "rest"),
+    "rest": ("LiftThreeTimes", lift_three_times.REST_RADIUS, "rest", "rest"),
     "ObserveAndPick hold": ("ObserveAndPick", observe_and_pick.HOLD_STILL, "hold", "hold"),
     "CuedMatching hold": ("CuedMatching", cued_matching.HOLD_STILL, "hold", "hold"),
     "steady at the reader": ("Checkout", checkout.STEADY, "box at the reader", "box at the reader"),
@@ -43,22 +44,26 @@ RULES = {
 Motion = dict[str, dict[str, list[float]]]  # what -> {"still": [...], "moving": [...]}
 
 
-def _rest(env, still: bool, last_pose: np.ndarray, window: deque, motion: Motion) -> None:
-    """LiftThreeTimes: the gripper's steps where a rest is counted (empty, open, up)."""
-    pose = env.gripper.pose
+def _rest(env, still: bool, window: deque, anchor, motion: Motion):
+    """LiftThreeTimes: where the gripper stays on the steps a rest is counted (empty, open, up):
+    the drift of each still step from where its still run began, and of each 20 steps in a row
+    from their first point. Returns the still run's first point (None while moving)."""
+    point = env.gripper.pose[:3]
     if not (
         env.gripper.held is None
         and env.gripper.opening > 0.07
-        and pose[2] >= lift_three_times.REST_MIN_Z
+        and point[2] >= lift_three_times.REST_MIN_Z
     ):
-        window.clear()  # the streak would restart
-        return
-    step = float(np.abs(pose - last_pose).max())
-    if still:
-        motion["rest"]["still"].append(step)
-    window.append((step, still))
-    if len(window) == lift_three_times.REST_STEPS and not still:
-        motion["rest"]["moving"].append(max(m for m, _ in window))
+        window.clear()  # the run would restart
+        return None
+    window.append(point)
+    if len(window) == lift_three_times.REST_STEPS + 1 and not still:  # 20 steps: 21 points
+        motion["rest"]["moving"].append(max(float(np.linalg.norm(p - window[0])) for p in window))
+    if not still:
+        return None
+    anchor = point if anchor is None else anchor
+    motion["rest"]["still"].append(float(np.linalg.norm(point - anchor)))
+    return anchor
 
 
 def _hold(env, motion: Motion) -> None:
@@ -93,22 +98,21 @@ def measure(task: str, seeds: Iterable[int]) -> Motion:
         env.reset(seed=seed)
         expert = make_expert(env)
         expert.reset()
-        last_pose, last_box, anchor = env.gripper.pose, None, None
+        last_box, anchor, rest_anchor = None, None, None
         if task == "Checkout":
             last_box = env.body_pos("box")
-        window: deque = deque(maxlen=lift_three_times.REST_STEPS)
+        window: deque = deque(maxlen=lift_three_times.REST_STEPS + 1)
         for _ in range(TASKS[task].horizon):
             action = expert.act()
             still = expert.holding_still
             *_, terminated, truncated, info = env.step(action)
             if task == "LiftThreeTimes":
-                _rest(env, still, last_pose, window, motion)
+                rest_anchor = _rest(env, still, window, rest_anchor, motion)
             elif task in HOLD_STEPS:
                 _hold(env, motion)
             elif task == "Checkout":
                 anchor = _box(env, still, last_box, anchor, motion)
                 last_box = env.body_pos("box")
-            last_pose = env.gripper.pose
             if terminated or truncated:
                 break
         assert info["success"], f"{task} seed {seed}: {info['failure']}"
@@ -128,3 +132,24 @@ def test_threshold_passes_the_experts_stillness_and_fails_its_motion(rule, measu
     moving = min(measured[task][moving_on]["moving"])
     assert STILL_MARGIN * still <= threshold, f"{rule}: S = {still:.2e}"
     assert threshold < moving, f"{rule}: M = {moving:.2e}"
+
+
+def _steps_until_the_rest_ends_the_episode(offsets: np.ndarray) -> int | None:
+    """LiftThreeTimes from the start, the open gripper sent to home + each offset in turn."""
+    env = gym.make(TASKS["LiftThreeTimes"].env_id)
+    env.reset(seed=0)
+    for step, offset in enumerate(offsets, start=1):
+        target = np.append(gripper.HOME + np.append(offset, 0.0), 0.0).astype(np.float32)
+        *_, terminated, _, info = env.step(target)
+        if terminated:
+            assert info["failure"] == "stopped after 0 lift(s)"
+            return step
+    return None
+
+
+def test_a_gripper_trembling_in_place_rests_and_one_creeping_away_does_not():
+    rng = np.random.default_rng(0)
+    trembling = rng.uniform(-0.003, 0.003, (40, 3))  # 3 mm around home, steps up to ~1 cm
+    assert _steps_until_the_rest_ends_the_episode(trembling) == lift_three_times.REST_STEPS
+    creeping = np.outer(np.arange(1, 41), [0.0, 0.0009, 0.0])  # 0.9 mm a step, steadily away
+    assert _steps_until_the_rest_ends_the_episode(creeping) is None

@@ -3,7 +3,7 @@
 Lift the red block off its pad and put it back, three times, then stop and rest at home. The
 block goes back exactly where it was and the gripper returns home after each lift, so the
 scene between lifts is identical; only a memory of the lifts done tells lift again from stop.
-A fourth lift fails, and so does resting (2 s still) before the third lift is done.
+A fourth lift fails, and so does resting (2 s in place) before the third lift is done.
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import numpy as np
 
 from taskanchor_sim import props
 from taskanchor_sim.env import TaskEnv
-from taskanchor_sim.events import RisingEdge, Streak
+from taskanchor_sim.events import Dwell, RisingEdge
 from taskanchor_sim.layout import Spot, marker_keep_out
 from taskanchor_sim.scene import Body
 from taskanchor_sim.tasks.spec import TaskSpec
@@ -35,11 +35,11 @@ PAD_RANGE = (0.05, 0.08)  # the table is free in front of and behind the row
 PAD_HALF = 0.045
 LIFTS = 3
 LIFT_ON, LIFT_OFF = 0.08, 0.04  # block height above rest that counts as a lift / as lowered
-REST_STEPS = 20  # consecutive still control steps that count as stopping
+REST_STEPS = 20  # consecutive control steps in place that count as stopping
 REST_MIN_Z = 0.09  # the gripper must be up and away from the block to count as resting
-# metres (and radians) per step under which the gripper counts as still: far above the expert's
-# still motion, far below its motion (docs/benchmark-rules.md)
-STILL = 1e-3
+# metres the gripper may stray from where a rest began: far above the expert's drift at rest,
+# far below its motion (docs/benchmark-rules.md)
+REST_RADIUS = 0.01
 ON_TOLERANCE = 0.03
 
 
@@ -62,8 +62,7 @@ class LiftThreeTimesEnv(TaskEnv):
             self.set_rgba(f"pad{i}", props.PAD if i == hidden else props.MAT)
         self.place_free("block", self.pad_xy())
         self._lifts = RisingEdge(LIFT_ON, LIFT_OFF)
-        self._rest = Streak()
-        self._last_pose = self.gripper.pose
+        self._rest = Dwell(REST_RADIUS, start=self.gripper.pose[:3])
 
     def pad_xy(self) -> np.ndarray:
         return self.body_pos(f"pad{self.hidden}")[:2]
@@ -78,15 +77,8 @@ class LiftThreeTimesEnv(TaskEnv):
 
     def update_progress(self) -> str | None:
         pose = self.gripper.pose
-        moved = abs(pose - self._last_pose).max()
-        self._last_pose = pose
-        resting = (
-            moved < STILL
-            and self.gripper.held is None
-            and self.gripper.opening > 0.07
-            and pose[2] >= REST_MIN_Z
-        )
-        self._rest.update(resting)
+        free = self.gripper.held is None and self.gripper.opening > 0.07 and pose[2] >= REST_MIN_Z
+        self._rest.update(pose[:3], free)
         self._lifts.update(self.body_pos("block")[2] - self.rest_height("block"))
         if self.lifts > LIFTS:
             return "lifted the block a fourth time"
