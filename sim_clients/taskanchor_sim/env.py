@@ -2,6 +2,9 @@
 
 Observation: `{"images": {"main": uint8 (H, W, 3), "wrist": uint8 (H, W, 3)}, "state": float32
 (5,)}` with state = gripper `[x, y, z, yaw, opening]` (metres, radians, finger gap in metres).
+With `proprioception="pose+motion"` the state is float32 (10,): the same five and their change
+over the last control step (a velocity per step, as a robot's proprioception reports one; zero
+after a reset), so that the way the gripper is moving is part of what it is given.
 The main camera is fixed and sees the whole table; the wrist camera rides on the gripper and
 looks down between the fingers. H = W = `image_size` (96 by default).
 
@@ -29,6 +32,7 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
+from taskanchor_data.features import MOCAP_STATE_NAMES
 from taskanchor_sim import gripper
 from taskanchor_sim import layout as layouts
 from taskanchor_sim.gripper import GripperController
@@ -43,6 +47,11 @@ ROBOT_TYPE = "taskanchor_mocap_gripper"  # the robot_type of the datasets record
 SUBSTEPS = 50  # 50 x 2 ms physics per 100 ms control step
 SETTLE_SUBSTEPS = 100  # let objects and springs come to rest before the first observation
 CAMERAS = ("main", gripper.WRIST_CAMERA)
+# What the state holds, by name (the names a recorded dataset gives its state's columns).
+PROPRIOCEPTION: dict[str, tuple[str, ...]] = {
+    "pose": MOCAP_STATE_NAMES,
+    "pose+motion": (*MOCAP_STATE_NAMES, *(f"d_{name}" for name in MOCAP_STATE_NAMES)),
+}
 
 # Model fields an episode may change at run time; reset restores them so seeds replay exactly.
 _MUTABLE_MODEL_FIELDS = ("body_pos", "geom_rgba", "geom_conaffinity", "eq_data")
@@ -55,13 +64,20 @@ class TaskEnv(gym.Env):
     task: ClassVar[TaskSpec]
     spots: ClassVar[tuple[Spot, ...]]  # what the layout draws, in order
 
-    def __init__(self, image_size: int = 96, render_mode: str | None = None) -> None:
+    def __init__(
+        self, image_size: int = 96, render_mode: str | None = None, proprioception: str = "pose"
+    ) -> None:
         if not 16 <= image_size <= 1024:
             raise ValueError(f"image_size must be in [16, 1024], got {image_size}")
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        if proprioception not in PROPRIOCEPTION:
+            raise ValueError(
+                f"proprioception must be one of {sorted(PROPRIOCEPTION)}, got {proprioception!r}"
+            )
         self.image_size = image_size
         self.render_mode = render_mode
+        self.proprioception = proprioception
         scene = Scene(self.build_bodies(), image_size)
         self.model = mujoco.MjModel.from_xml_string(scene.to_xml())
         self.data = mujoco.MjData(self.model)
@@ -81,15 +97,13 @@ class TaskEnv(gym.Env):
         self.hidden = 0
         self.layout: Layout = {}
         self.failure: str | None = None
+        self._motion = np.zeros(len(MOCAP_STATE_NAMES), np.float32)  # the last step's change
 
         image = gym.spaces.Box(0, 255, (image_size, image_size, 3), np.uint8)
         self.observation_space = gym.spaces.Dict(
             {
                 "images": gym.spaces.Dict({name: image for name in CAMERAS}),
-                "state": gym.spaces.Box(
-                    np.append(gripper.ACTION_LOW[:4], 0.0).astype(np.float32),
-                    np.append(gripper.ACTION_HIGH[:4], gripper.OPEN_GAP + 0.01).astype(np.float32),
-                ),
+                "state": _state_space(proprioception),
             }
         )
         self.action_space = gym.spaces.Box(
@@ -160,6 +174,7 @@ class TaskEnv(gym.Env):
 
         self.t = 0
         self.failure = None
+        self._motion[:] = 0.0
         self._tracker.reset()
         return self._observe(), self._info()
 
@@ -178,12 +193,14 @@ class TaskEnv(gym.Env):
         if action.shape != (5,):
             raise ValueError(f"action must have shape (5,), got {action.shape}")
         self.before_physics()
+        before = self.gripper.state()
         self.gripper.begin_step(action)
         for i in range(SUBSTEPS):
             self.gripper.substep((i + 1) / SUBSTEPS)
             mujoco.mj_step(self.model, self.data)
         self.gripper.end_step()
         mujoco.mj_forward(self.model, self.data)
+        self._motion = self.gripper.state() - before
         self.t += 1
 
         if self.failure is None:
@@ -267,9 +284,12 @@ class TaskEnv(gym.Env):
         return self._renderer.render()
 
     def _observe(self) -> dict[str, Any]:
+        state = self.gripper.state()
+        if self.proprioception == "pose+motion":
+            state = np.concatenate([state, self._motion])
         return {
             "images": {name: self.render_camera(name) for name in CAMERAS},
-            "state": self.gripper.state(),
+            "state": state.astype(np.float32),
         }
 
     def _info(self) -> dict[str, Any]:
@@ -282,3 +302,12 @@ class TaskEnv(gym.Env):
             "failure": self.failure,
             "instruction": self.instruction,
         }
+
+
+def _state_space(proprioception: str) -> gym.spaces.Box:
+    low = np.append(gripper.ACTION_LOW[:4], 0.0)
+    high = np.append(gripper.ACTION_HIGH[:4], gripper.OPEN_GAP + 0.01)
+    if proprioception == "pose+motion":  # a step moves at most the clamp; the fingers less
+        reach = np.array([*[gripper.MAX_STEP_POS] * 3, gripper.MAX_STEP_YAW, high[4]])
+        low, high = np.append(low, -reach), np.append(high, reach)
+    return gym.spaces.Box(low.astype(np.float32), high.astype(np.float32))

@@ -23,9 +23,9 @@ from tqdm import tqdm
 from taskanchor.policy import Policy
 from taskanchor_client.runtime import ExecutionProtocol, executed_prefix
 from taskanchor_data import DatasetWriter
-from taskanchor_sim.env import CONTROL_HZ, ROBOT_TYPE, TaskEnv
+from taskanchor_sim.env import CONTROL_HZ, PROPRIOCEPTION, ROBOT_TYPE, TaskEnv
 from taskanchor_sim.evaluation.inprocess import InProcessSession, execution_protocol
-from taskanchor_sim.rollout import make_env, run_handover_episode
+from taskanchor_sim.rollout import make_env, proprioception_for, run_handover_episode
 from taskanchor_sim.tasks import TASKS
 
 _HANDOVER_STREAM = 11  # separates the handover draws from the episode's own seed streams
@@ -84,17 +84,19 @@ def record_recovery(
     failed = {t: 0 for t in tasks}
     jobs = [(t, seed_start + i) for t in tasks for i in range(episodes)]
     size = meta.cameras[0].height  # the policy's camera size is what the env renders
+    proprioception = proprioception_for(meta.state_dim)  # and its state what the env gives
+    names = PROPRIOCEPTION[proprioception]
     envs: dict[str, TaskEnv] = {}
     try:
         with (
-            DatasetWriter(out, fps=CONTROL_HZ, robot_type=ROBOT_TYPE) as writer,
+            DatasetWriter(out, fps=CONTROL_HZ, robot_type=ROBOT_TYPE, state_names=names) as writer,
             tqdm(
                 jobs, desc="recovery", unit="episode", disable=not progress, dynamic_ncols=True
             ) as bar,
         ):
             for task, seed in bar:
                 if task not in envs:
-                    envs[task] = make_env(task, size)
+                    envs[task] = make_env(task, size, proprioception)
                 session = InProcessSession(policy, TASKS[task].instruction, seed)
 
                 def drive(observation: dict, session: InProcessSession = session) -> np.ndarray:

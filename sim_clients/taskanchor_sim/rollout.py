@@ -28,7 +28,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from taskanchor_sim.env import TaskEnv
+from taskanchor_sim.env import PROPRIOCEPTION, TaskEnv
 from taskanchor_sim.experts import make_expert, make_present_only_expert
 from taskanchor_sim.metrics import EpisodeResult
 from taskanchor_sim.tasks import TASKS
@@ -45,10 +45,20 @@ class ExpertEpisode:
     result: EpisodeResult
 
 
-def make_env(task: str, image_size: int = 96) -> TaskEnv:
+def make_env(task: str, image_size: int = 96, proprioception: str = "pose") -> TaskEnv:
     if task not in TASKS:
         raise KeyError(f"unknown task {task!r}; known tasks: {', '.join(TASKS)}")
-    return gym.make(TASKS[task].env_id, image_size=image_size).unwrapped
+    env = gym.make(TASKS[task].env_id, image_size=image_size, proprioception=proprioception)
+    return env.unwrapped
+
+
+def proprioception_for(state_dim: int) -> str:
+    """The state a policy of `state_dim` inputs was recorded with (env.PROPRIOCEPTION)."""
+    for kind, names in PROPRIOCEPTION.items():
+        if len(names) == state_dim:
+            return kind
+    widths = ", ".join(f"{len(n)} ({k})" for k, n in PROPRIOCEPTION.items())
+    raise ValueError(f"the policy takes a state of {state_dim} values; these tasks give {widths}")
 
 
 def run_expert_episode(
@@ -59,6 +69,7 @@ def run_expert_episode(
     *,
     env: TaskEnv | None = None,
     hidden: int | None = None,
+    proprioception: str = "pose",
 ) -> ExpertEpisode:
     """Run the task's expert for one episode and return every frame.
 
@@ -66,11 +77,11 @@ def run_expert_episode(
     "num_milestones", "coordinate", "success"}`: the observation at step t, the expert's clean
     action for it, and the labels of that observation (coordinate = milestone / M). Pass `env`
     (from `make_env`) to reuse one environment across episodes; `hidden` forces the hidden
-    variable.
+    variable; `proprioception` is what the state holds (`env.PROPRIOCEPTION`).
     """
     if action_noise < 0:
         raise ValueError(f"action_noise must be >= 0, got {action_noise}")
-    env, obs, info = _reset(task, seed, image_size, env, hidden)
+    env, obs, info = _reset(task, seed, image_size, env, hidden, proprioception)
     expert = make_expert(env)
     expert.reset()
     noise = np.random.default_rng([seed, _NOISE_STREAM])
@@ -145,9 +156,14 @@ def run_handover_episode(
 
 
 def _reset(
-    task: str, seed: int, image_size: int, env: TaskEnv | None, hidden: int | None
+    task: str,
+    seed: int,
+    image_size: int,
+    env: TaskEnv | None,
+    hidden: int | None,
+    proprioception: str = "pose",
 ) -> tuple[TaskEnv, dict[str, Any], dict[str, Any]]:
-    env = env or make_env(task, image_size)
+    env = env or make_env(task, image_size, proprioception)
     if env.task.name != task:
         raise ValueError(f"env is for {env.task.name}, not {task}")
     options = None if hidden is None else {"hidden": hidden}

@@ -43,14 +43,14 @@ class ServedPolicy:
 
 
 @contextlib.contextmanager
-def serve_default_policy(log: Path) -> Iterator[ServedPolicy]:
+def serve_policy(log: Path, checkpoint: str = "default") -> Iterator[ServedPolicy]:
     """`taskanchor serve` on free ports with one torch thread; ready once /readyz answers."""
     http_port, grpc_port = free_port(), free_port()
     argv = [
         str(VENV_BIN / "taskanchor"),
         "serve",
         "--checkpoint",
-        "default",
+        checkpoint,
         "--host",
         "127.0.0.1",
         "--http-port",
@@ -82,14 +82,15 @@ def serve_default_policy(log: Path) -> Iterator[ServedPolicy]:
 @pytest.fixture(scope="session")
 def policy_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServedPolicy]:
     """One default-policy server for the whole run (the tests close their sessions)."""
-    with serve_default_policy(tmp_path_factory.mktemp("serve") / "serve.log") as served:
+    with serve_policy(tmp_path_factory.mktemp("serve") / "serve.log") as served:
         yield served
 
 
 @pytest.fixture
-def start_policy_server(tmp_path: Path) -> Callable[[], contextlib.AbstractContextManager]:
-    """A server of the test's own, for tests that stop or break it."""
-    return lambda: serve_default_policy(tmp_path / "own-serve.log")
+def start_policy_server(tmp_path: Path) -> Callable[..., contextlib.AbstractContextManager]:
+    """start_policy_server(checkpoint="default"): a server of the test's own, for tests that
+    stop or break it, or serve another checkpoint."""
+    return lambda checkpoint="default": serve_policy(tmp_path / "own-serve.log", checkpoint)
 
 
 def sim_command(args: Sequence[str]) -> list[str]:

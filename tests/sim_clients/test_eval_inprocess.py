@@ -5,6 +5,9 @@ from __future__ import annotations
 
 import json
 
+import pytest
+from support.tiny_policy import save_tiny_checkpoint
+
 from taskanchor_sim.cli import main
 
 
@@ -31,3 +34,21 @@ def test_a_missing_checkpoint_is_a_usage_error(tmp_path, capsys):
     argv = ["eval", "--checkpoint", str(tmp_path / "none"), "--out", str(tmp_path / "x")]
     assert main(argv) == 2
     assert "cannot load checkpoint" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("state_dim", [5, 10])
+def test_the_env_gives_the_state_the_policy_takes(tmp_path, state_dim):
+    """5 values: the gripper's pose and opening; 10: and their last step's change. A state of
+    the wrong width would fail the policy's first forward."""
+    checkpoint = save_tiny_checkpoint(tmp_path / "tiny", state_dim, image_size=96, horizon=20)
+    argv = ["eval", "--checkpoint", str(checkpoint), "--task", "ObserveAndPick"]
+    argv += ["--episodes", "1", "--out", str(tmp_path / "eval"), "--video-episodes", "0"]
+    assert main([*argv, "--no-reference", "--no-plots", "--threads", "1"]) == 0
+
+
+def test_a_policy_whose_state_no_task_gives_is_a_usage_error(tmp_path, capsys):
+    checkpoint = save_tiny_checkpoint(tmp_path / "tiny", 7, image_size=96, horizon=20)
+    argv = ["eval", "--checkpoint", str(checkpoint), "--out", str(tmp_path / "x")]
+    assert main(argv) == 2
+    assert "takes a state of 7 values" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()

@@ -9,6 +9,7 @@ import json
 import av
 import pytest
 from PIL import Image
+from support.tiny_policy import save_tiny_checkpoint
 
 TASKS = ("ObserveAndPick", "CuedMatching")  # the shortest horizons: 150 and 300 steps
 EPISODES = 2
@@ -75,3 +76,16 @@ def test_eval_writes_results_videos_and_plots(policy_server, run_sim, tmp_path, 
     assert "reference: expert" in report and "reference: no-memory" in report
     assert all(f'src="videos/{v.name}"' in report for v in videos)
     assert all(f'src="plots/{p.name}"' in report for p in plots)
+
+
+def test_a_server_of_motion_states_is_given_motion_states(start_policy_server, run_sim, tmp_path):
+    """The server's metadata names a state of 10 values: the workers' envs give the gripper's
+    pose and its last step's change (a state of 5 would be refused by the server, a 4xx)."""
+    checkpoint = save_tiny_checkpoint(tmp_path / "tiny", 10, image_size=96, horizon=20)
+    with start_policy_server(str(checkpoint)) as served:
+        argv = ["eval", "--server", served.http_url, "--task", "ObserveAndPick"]
+        argv += ["--episodes", "2", "--workers", "2", "--video-episodes", "0"]
+        finished = run_sim([*argv, "--no-reference", "--no-plots", "--out", str(tmp_path / "e")])
+    assert finished.returncode == 0, finished.stderr
+    results = json.loads((tmp_path / "e" / "results.json").read_text())
+    assert results["tasks"]["ObserveAndPick"]["episodes"] == 2

@@ -106,3 +106,15 @@ def test_record_video_refuses_an_odd_image_size(tmp_path):
     with pytest.raises(SystemExit, match="even --image-size"):
         main([*args, "--image-size", "95", "--out", str(tmp_path / "odd")])
     assert not (tmp_path / "odd").exists()
+
+
+def test_record_with_motion_names_the_states_columns(tmp_path):
+    out = tmp_path / "motion"
+    argv = ["record", "--task", "ObserveAndPick", "--episodes", "1", "--out", str(out)]
+    assert main([*argv, "--proprioception", "pose+motion"]) == 0
+    names = json.loads((out / "meta" / "info.json").read_text())["features"]["observation.state"]
+    assert names["shape"] == [10]
+    assert names["names"][5:] == ["d_x", "d_y", "d_z", "d_yaw", "d_opening"]
+    episode = LeRobotDataset(out).episode(0)
+    motion = np.diff(episode.state[:, :5], axis=0)  # the change of each step, seen after it
+    np.testing.assert_allclose(episode.state[1:, 5:], motion, atol=1e-6)

@@ -164,3 +164,25 @@ def test_fingers_close_visibly_over_several_steps():
     assert openings[0] == pytest.approx(gripper.OPEN_GAP, abs=1e-3)
     assert openings[0] > openings[1] + 0.02 > openings[2] + 0.04  # two visible steps
     assert openings[-1] == pytest.approx(gripper.OPEN_GAP - 2 * gripper.FINGER_TRAVEL, abs=2e-3)
+
+
+def test_pose_and_motion_state_adds_the_last_steps_change():
+    env = gym.make("taskanchor/LiftThreeTimes-v0", proprioception="pose+motion")
+    obs, _ = env.reset(seed=0)
+    assert obs["state"].shape == (10,) and not obs["state"][5:].any()  # no motion yet
+    for target in ([0.05, -0.2, 0.18, 0.0, 0.0], [0.05, -0.2, 0.18, 0.0, 1.0]):
+        before = obs["state"][:5]
+        obs, *_ = env.step(np.array(target, np.float32))
+        np.testing.assert_allclose(obs["state"][5:], obs["state"][:5] - before, atol=1e-7)
+        assert env.observation_space["state"].contains(obs["state"])
+    assert obs["state"][9] < 0  # the fingers closing show as motion of the opening
+    np.testing.assert_allclose(env.reset(seed=0)[0]["state"][5:], 0.0)
+
+
+def test_pose_and_motion_env_passes_gymnasiums_checker():
+    check_env(gym.make("taskanchor/ObserveAndPick-v0", proprioception="pose+motion").unwrapped)
+
+
+def test_an_unknown_proprioception_is_refused():
+    with pytest.raises(ValueError, match="proprioception must be one of"):
+        gym.make("taskanchor/LiftThreeTimes-v0", proprioception="joints")

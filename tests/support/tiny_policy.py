@@ -22,19 +22,22 @@ CAMERAS = ("main", "wrist")
 STATE_DIM = 5
 
 
-def save_tiny_checkpoint(directory: Path) -> Path:
+def save_tiny_checkpoint(
+    directory: Path, state_dim: int = STATE_DIM, image_size: int = CAMERA, horizon: int = 4
+) -> Path:
+    """`horizon`: the chunk's length (a robot loop executes 10 steps of a chunk: 20 for one)."""
     torch.manual_seed(0)
     backbone = BackboneConfig(
         cameras=CAMERAS,
-        image_size=CAMERA,
-        state_dim=STATE_DIM,
+        image_size=image_size,
+        state_dim=state_dim,
         channels=(8, 8),
         d_b=16,
         d_model=16,
         heads=2,
         fusion_layers=1,
         head_layers=1,
-        horizon=4,
+        horizon=horizon,
         flow_steps=2,
         max_text_len=4 * MAX_INSTRUCTION_CHARS + 32,  # at most 4 byte tokens a character, tags
     )

@@ -47,6 +47,7 @@ from taskanchor_sim.evaluation import (
 from taskanchor_sim.evaluation.remote import ServerTarget, run_remote
 from taskanchor_sim.evaluation.rerun_log import RerunMissing, require_rerun
 from taskanchor_sim.references import present_only_reference
+from taskanchor_sim.rollout import proprioception_for
 from taskanchor_sim.tasks import TASKS
 
 PROG = "taskanchor-sim eval"
@@ -161,9 +162,11 @@ def _evaluate(args: argparse.Namespace) -> int:
     metadata = _server_metadata(target, args.ready_timeout)
     try:
         protocol = ExecutionProtocol.from_metadata(metadata)
+        proprioception = proprioception_for(metadata.state_dim)
     except ValueError as error:
         raise IncompatibleServer(f"{target.url} serves {metadata.model_name}: {error}") from error
-    with closing(run_remote(jobs, target, protocol, args.workers)) as episodes:
+    runs = run_remote(jobs, target, protocol, args.workers, proprioception)
+    with closing(runs) as episodes:
         finished, wall_s = collect(episodes, len(jobs), progress=True)
     outcomes = {task: finished[task] for task in tasks}  # in the suite's order, not finish order
     source = {"server": args.server, "transport": target.resolved_transport}
@@ -192,10 +195,13 @@ def _evaluate_in_process(args: argparse.Namespace) -> int:
     except (OSError, ValueError) as error:
         raise UsageError(f"cannot load checkpoint {args.checkpoint!r}: {error}") from error
     protocol = execution_protocol(policy)
+    try:
+        proprioception = proprioception_for(policy.metadata.state_dim)
+    except ValueError as error:
+        raise UsageError(f"checkpoint {args.checkpoint!r}: {error}") from error
     jobs = plan_jobs(args.tasks, args.episodes, args.seed_start, args.video_episodes)
-    outcomes, wall_s = collect(
-        run_jobs(jobs, in_process_opener(policy), protocol), len(jobs), progress=True
-    )
+    runs = run_jobs(jobs, in_process_opener(policy), protocol, proprioception=proprioception)
+    outcomes, wall_s = collect(runs, len(jobs), progress=True)
     source = {
         "checkpoint": str(args.checkpoint),
         "memory_path": args.memory_path,

@@ -21,7 +21,7 @@ from typing import Any
 from tqdm import tqdm
 
 from taskanchor_data import DatasetWriter, StorageSettings
-from taskanchor_sim.env import CONTROL_HZ, ROBOT_TYPE
+from taskanchor_sim.env import CONTROL_HZ, PROPRIOCEPTION, ROBOT_TYPE
 from taskanchor_sim.rollout import run_expert_episode
 from taskanchor_sim.tasks import TASKS
 
@@ -48,6 +48,15 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
             "them, so chunk-predicting policies learn to replay that noise open-loop"
         ),
     )
+    parser.add_argument(
+        "--proprioception",
+        choices=sorted(PROPRIOCEPTION),
+        default="pose",
+        help=(
+            "what the state holds: the gripper's pose and opening (default), or those and "
+            "their change over the last control step (pose+motion)"
+        ),
+    )
     parser.add_argument("--workers", type=_positive, default=1, help="parallel simulator processes")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing dataset")
     parser.set_defaults(func=run)
@@ -64,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
             f"got {args.image_size}"
         )
     jobs = [
-        (name, seed, args.image_size, args.action_noise)
+        (name, seed, args.image_size, args.action_noise, args.proprioception)
         for name in names
         for seed in range(args.seed_start, args.seed_start + args.episodes)
     ]
@@ -74,6 +83,7 @@ def run(args: argparse.Namespace) -> int:
             args.out,
             fps=CONTROL_HZ,
             robot_type=ROBOT_TYPE,
+            state_names=PROPRIOCEPTION[args.proprioception],
             overwrite=args.overwrite,
             storage=StorageSettings(camera_dtype="video" if args.video else "image"),
         )
@@ -102,9 +112,11 @@ def _rollouts(jobs: list[tuple], workers: int) -> Iterator[tuple[str, list[dict[
         yield from pool.imap(_rollout, jobs, chunksize=4)
 
 
-def _rollout(job: tuple[str, int, int, float]) -> tuple[str, list[dict[str, Any]], bool]:
-    name, seed, image_size, noise = job
-    episode = run_expert_episode(name, seed, image_size=image_size, action_noise=noise)
+def _rollout(job: tuple[str, int, int, float, str]) -> tuple[str, list[dict[str, Any]], bool]:
+    name, seed, image_size, noise, proprioception = job
+    episode = run_expert_episode(
+        name, seed, image_size=image_size, action_noise=noise, proprioception=proprioception
+    )
     success = episode.result.success
     frames = [frame | {"success": success} for frame in episode.frames]  # an episode-level flag
     return name, frames, success

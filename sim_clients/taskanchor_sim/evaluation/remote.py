@@ -99,10 +99,18 @@ def _stoppable_opener(client: PolicyClient, stop: Event) -> SessionOpener:
 _worker: dict[str, Any] = {}  # per worker process: its client, protocol, envs, stop event
 
 
-def _init_worker(target: ServerTarget, protocol: ExecutionProtocol, stop: Event) -> None:
+def _init_worker(
+    target: ServerTarget, protocol: ExecutionProtocol, proprioception: str, stop: Event
+) -> None:
     # Started with SIGINT blocked (`_sigint_held`); ignoring it also drops one already pending.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    _worker.update(client=target.connect(), protocol=protocol, envs={}, stop=stop)
+    _worker.update(
+        client=target.connect(),
+        protocol=protocol,
+        proprioception=proprioception,
+        envs={},
+        stop=stop,
+    )
 
 
 @contextmanager
@@ -128,7 +136,15 @@ def _sigint_held() -> Iterator[None]:
 
 def _run_one(job: EvalJob) -> tuple[EvalJob, EpisodeOutcome]:
     opener = _stoppable_opener(_worker["client"], _worker["stop"])
-    return next(run_jobs([job], opener, _worker["protocol"], envs=_worker["envs"]))
+    return next(
+        run_jobs(
+            [job],
+            opener,
+            _worker["protocol"],
+            envs=_worker["envs"],
+            proprioception=_worker["proprioception"],
+        )
+    )
 
 
 def _stop(pool: Pool, stop: Event, finished: IMapIterator | None) -> None:
@@ -148,7 +164,11 @@ def _stop(pool: Pool, stop: Event, finished: IMapIterator | None) -> None:
 
 
 def run_remote(
-    jobs: Sequence[EvalJob], target: ServerTarget, protocol: ExecutionProtocol, workers: int
+    jobs: Sequence[EvalJob],
+    target: ServerTarget,
+    protocol: ExecutionProtocol,
+    workers: int,
+    proprioception: str = "pose",
 ) -> Iterator[tuple[EvalJob, EpisodeOutcome]]:
     """Episodes in `workers` processes (one process runs them in this one), in completion order.
 
@@ -159,7 +179,7 @@ def run_remote(
     if workers <= 1:
         client = target.connect()
         try:
-            yield from run_jobs(jobs, server_opener(client), protocol)
+            yield from run_jobs(jobs, server_opener(client), protocol, None, proprioception)
         finally:
             client.close()
         return
@@ -167,7 +187,7 @@ def run_remote(
     stop = context.Event()
     pool: Pool | None = None
     finished: IMapIterator | None = None
-    initargs = (target, protocol, stop)
+    initargs = (target, protocol, proprioception, stop)
     try:
         with _sigint_held():
             pool = context.Pool(workers, initializer=_init_worker, initargs=initargs)

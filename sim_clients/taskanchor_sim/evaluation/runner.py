@@ -74,8 +74,10 @@ def run_jobs(
     open_session: SessionOpener,
     protocol: ExecutionProtocol,
     envs: dict[str, Any] | None = None,
+    proprioception: str = "pose",
 ) -> Iterator[tuple[EvalJob, EpisodeOutcome]]:
-    """Run jobs one after another in this process, one env per task. Pass `envs` to keep the
+    """Run jobs one after another in this process, one env per task, whose state holds what
+    `proprioception` names (the policy's; `rollout.proprioception_for`). Pass `envs` to keep the
     environments across calls (the caller closes them); else they are closed at the end.
     A server error (after the client's retries) raises `EpisodeFailed` naming the episode."""
     owned = envs is None
@@ -83,7 +85,7 @@ def run_jobs(
     try:
         for job in jobs:
             if job.task not in envs:
-                envs[job.task] = make_env(job.task)
+                envs[job.task] = make_env(job.task, proprioception=proprioception)
             try:
                 with open_session(TASKS[job.task].instruction, job.seed) as session:
                     outcome = run_episode(
