@@ -54,17 +54,17 @@ class Dwell:
     """Steps in a row that kept a point within `radius` of where their run began: a rest judged
     by where the point stays rather than by each step's motion (a hand that trembles in place
     rests, one that creeps away does not). A run begins where its first step began, so a point
-    held exactly still counts as a `Streak` of still steps does. `start`: the point before the
-    first step."""
+    held exactly still counts as a `Streak` of still steps does. `last`: the point the next step
+    starts from (give the starting point)."""
 
     radius: float
-    start: np.ndarray | None = None
+    last: np.ndarray | None = None
     length: int = 0
     _anchor: np.ndarray | None = field(default=None, repr=False)
 
     def update(self, point: np.ndarray, eligible: bool = True) -> int:
         """Feed the point after one step; a step that leaves the radius starts a new run."""
-        previous, self.start = self.start, np.array(point, dtype=float)
+        previous, self.last = self.last, np.array(point, dtype=float)
         if not eligible:
             self._anchor, self.length = None, 0
         elif self._anchor is not None and self._near(point, self._anchor):
@@ -72,7 +72,7 @@ class Dwell:
         elif previous is not None and self._near(point, previous):
             self._anchor, self.length = previous, 1
         else:
-            self._anchor, self.length = self.start, 0
+            self._anchor, self.length = self.last, 0
         return self.length
 
     def _near(self, point: np.ndarray, anchor: np.ndarray) -> bool:

@@ -76,7 +76,7 @@ def test_streak():
 
 
 def test_dwell_counts_steps_in_place_and_restarts_where_the_point_strays():
-    dwell = Dwell(radius=0.01, start=np.zeros(3))
+    dwell = Dwell(radius=0.01, last=np.zeros(3))
     points = ([0, 0, 0], [0.006, 0, 0], [-0.004, 0.005, 0], [0.02, 0, 0], [0.027, 0, 0])
     assert [dwell.update(np.array(p)) for p in points] == [1, 2, 3, 0, 1]
     assert dwell.update(np.zeros(3), eligible=False) == 0
@@ -84,7 +84,7 @@ def test_dwell_counts_steps_in_place_and_restarts_where_the_point_strays():
 
 
 def test_dwell_counts_exact_stillness_as_a_streak_of_still_steps():
-    dwell, streak = Dwell(radius=0.01, start=np.zeros(3)), Streak()
+    dwell, streak = Dwell(radius=0.01, last=np.zeros(3)), Streak()
     points = [np.zeros(3)] * 3 + [np.full(3, 0.05)] + [np.full(3, 0.05)] * 4
     assert [dwell.update(p) for p in points] == [streak.update(True) for _ in range(3)] + [
         streak.update(False)

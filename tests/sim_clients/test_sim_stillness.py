@@ -5,10 +5,10 @@ largest motion while the expert holds still) and M (the smallest motion while it
 rule sees it: LiftThreeTimes' rest looks at where the gripper stays over 20 steps in a row, so
 there M is the smallest drift from its first point of any 20 in a row that end while the expert
 is still moving; 20 that end in its final rest start where the step that arrives there began,
-and rightly count). A threshold must
-pass every still step with a wide margin (at least `STILL_MARGIN` S: a policy imitating the
-expert is never bit-exact) and fail every moving one (below M). docs/benchmark-rules.md gives
-the band measured on 200 training seeds with this same code.
+and rightly count). A threshold must pass every still step with a wide margin (at least
+`STILL_MARGIN` S: a policy imitating the expert is never bit-exact) and fail every moving one
+(below M). docs/benchmark-rules.md gives the band measured on 200 training seeds with this same
+code.
 """
 
 from __future__ import annotations

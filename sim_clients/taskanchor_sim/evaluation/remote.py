@@ -179,7 +179,9 @@ def run_remote(
     if workers <= 1:
         client = target.connect()
         try:
-            yield from run_jobs(jobs, server_opener(client), protocol, None, proprioception)
+            yield from run_jobs(
+                jobs, server_opener(client), protocol, proprioception=proprioception
+            )
         finally:
             client.close()
         return

@@ -62,7 +62,7 @@ class LiftThreeTimesEnv(TaskEnv):
             self.set_rgba(f"pad{i}", props.PAD if i == hidden else props.MAT)
         self.place_free("block", self.pad_xy())
         self._lifts = RisingEdge(LIFT_ON, LIFT_OFF)
-        self._rest = Dwell(REST_RADIUS, start=self.gripper.pose[:3])
+        self._rest = Dwell(REST_RADIUS, last=self.gripper.pose[:3])
 
     def pad_xy(self) -> np.ndarray:
         return self.body_pos(f"pad{self.hidden}")[:2]
