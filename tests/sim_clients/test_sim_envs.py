@@ -66,8 +66,9 @@ def test_image_size_is_configurable():
     assert obs["images"]["wrist"].shape == (64, 64, 3)
 
 
-def test_gymnasium_env_checker_passes():
-    env = gym.make("taskanchor/SwapT-v0")
+@pytest.mark.parametrize("proprioception", ["pose", "pose+motion"])
+def test_gymnasium_env_checker_passes(proprioception):
+    env = gym.make("taskanchor/SwapT-v0", proprioception=proprioception)
     with pytest.warns(UserWarning, match="symmetric and normalized"):
         check_env(env.unwrapped, skip_render_check=True)
 
@@ -177,10 +178,6 @@ def test_pose_and_motion_state_adds_the_last_steps_change():
         assert env.observation_space["state"].contains(obs["state"])
     assert obs["state"][9] < 0  # the fingers closing show as motion of the opening
     np.testing.assert_allclose(env.reset(seed=0)[0]["state"][5:], 0.0)
-
-
-def test_pose_and_motion_env_passes_gymnasiums_checker():
-    check_env(gym.make("taskanchor/ObserveAndPick-v0", proprioception="pose+motion").unwrapped)
 
 
 def test_an_unknown_proprioception_is_refused():
