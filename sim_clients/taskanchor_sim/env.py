@@ -53,6 +53,16 @@ PROPRIOCEPTION: dict[str, tuple[str, ...]] = {
     "pose+motion": (*MOCAP_STATE_NAMES, *(f"d_{name}" for name in MOCAP_STATE_NAMES)),
 }
 
+
+def proprioception_for(state_dim: int) -> str:
+    """The state a policy of `state_dim` inputs was recorded with (`PROPRIOCEPTION`)."""
+    for kind, names in PROPRIOCEPTION.items():
+        if len(names) == state_dim:
+            return kind
+    widths = ", ".join(f"{len(n)} ({k})" for k, n in PROPRIOCEPTION.items())
+    raise ValueError(f"the policy takes a state of {state_dim} values; these tasks give {widths}")
+
+
 # Model fields an episode may change at run time; reset restores them so seeds replay exactly.
 _MUTABLE_MODEL_FIELDS = ("body_pos", "geom_rgba", "geom_conaffinity", "eq_data")
 

@@ -23,9 +23,9 @@ from tqdm import tqdm
 from taskanchor.policy import Policy
 from taskanchor_client.runtime import ExecutionProtocol, executed_prefix
 from taskanchor_data import DatasetWriter
-from taskanchor_sim.env import CONTROL_HZ, PROPRIOCEPTION, ROBOT_TYPE, TaskEnv
+from taskanchor_sim.env import CONTROL_HZ, PROPRIOCEPTION, ROBOT_TYPE, TaskEnv, proprioception_for
 from taskanchor_sim.evaluation.inprocess import InProcessSession, execution_protocol
-from taskanchor_sim.rollout import make_env, proprioception_for, run_handover_episode
+from taskanchor_sim.rollout import make_env, run_handover_episode
 from taskanchor_sim.tasks import TASKS
 
 _HANDOVER_STREAM = 11  # separates the handover draws from the episode's own seed streams

@@ -28,7 +28,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from taskanchor_sim.env import PROPRIOCEPTION, TaskEnv
+from taskanchor_sim.env import TaskEnv
 from taskanchor_sim.experts import make_expert, make_present_only_expert
 from taskanchor_sim.metrics import EpisodeResult
 from taskanchor_sim.tasks import TASKS
@@ -50,15 +50,6 @@ def make_env(task: str, image_size: int = 96, proprioception: str = "pose") -> T
         raise KeyError(f"unknown task {task!r}; known tasks: {', '.join(TASKS)}")
     env = gym.make(TASKS[task].env_id, image_size=image_size, proprioception=proprioception)
     return env.unwrapped
-
-
-def proprioception_for(state_dim: int) -> str:
-    """The state a policy of `state_dim` inputs was recorded with (env.PROPRIOCEPTION)."""
-    for kind, names in PROPRIOCEPTION.items():
-        if len(names) == state_dim:
-            return kind
-    widths = ", ".join(f"{len(n)} ({k})" for k, n in PROPRIOCEPTION.items())
-    raise ValueError(f"the policy takes a state of {state_dim} values; these tasks give {widths}")
 
 
 def run_expert_episode(

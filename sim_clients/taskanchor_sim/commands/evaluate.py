@@ -34,6 +34,7 @@ from urllib.parse import urlsplit
 from taskanchor_client.errors import PolicyServerError, TransportError
 from taskanchor_client.runtime import ExecutionProtocol
 from taskanchor_client.types import Metadata
+from taskanchor_sim.env import proprioception_for
 from taskanchor_sim.evaluation import (
     EpisodeFailed,
     EpisodeOutcome,
@@ -47,7 +48,6 @@ from taskanchor_sim.evaluation import (
 from taskanchor_sim.evaluation.remote import ServerTarget, run_remote
 from taskanchor_sim.evaluation.rerun_log import RerunMissing, require_rerun
 from taskanchor_sim.references import present_only_reference
-from taskanchor_sim.rollout import proprioception_for
 from taskanchor_sim.tasks import TASKS
 
 PROG = "taskanchor-sim eval"

@@ -77,7 +77,7 @@ def run_jobs(
     proprioception: str = "pose",
 ) -> Iterator[tuple[EvalJob, EpisodeOutcome]]:
     """Run jobs one after another in this process, one env per task, whose state holds what
-    `proprioception` names (the policy's; `rollout.proprioception_for`). Pass `envs` to keep the
+    `proprioception` names (the policy's; `env.proprioception_for`). Pass `envs` to keep the
     environments across calls (the caller closes them); else they are closed at the end.
     A server error (after the client's retries) raises `EpisodeFailed` naming the episode."""
     owned = envs is None
