@@ -19,6 +19,7 @@ write them as str, so `unpackb` accepts either. Decoded arrays are read-only vie
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import re
@@ -74,6 +75,11 @@ def parse_dtype(dtype: object) -> np.dtype:
     """Parse a numpy dtype string from the wire ("<f4", "|u1", ...) and check it is allowed."""
     if not isinstance(dtype, str):
         raise ValueError(f"dtype must be a numpy dtype string such as '<f4', got {preview(dtype)}")
+    return _parse_dtype_string(dtype)
+
+
+@functools.lru_cache(maxsize=64)  # a message holds a few arrays of the same few dtypes
+def _parse_dtype_string(dtype: str) -> np.dtype:
     if not _DTYPE_STRING.fullmatch(dtype):
         raise ValueError(
             f"dtype {preview(dtype)} is not a numpy dtype string of one type such as '<f4': "
@@ -144,14 +150,22 @@ def _pack_numpy(obj: object) -> object:
 
 def _field(obj: Mapping[Any, Any], name: str) -> Any:
     """obj[name] under a bytes or a str key; a missing field is a ValueError."""
-    for key in (name.encode(), name):
+    for key in _SPELLINGS[name]:
         if key in obj:
             return obj[key]
     raise ValueError(f"numpy object in msgpack message lacks its {name!r} field")
 
 
+# Each key as openpi writes it (bytes) and as other encoders do (str), encoded once: the hook
+# runs for every map of every message.
+_SPELLINGS = {
+    name: (name.encode(), name) for name in (_NDARRAY, _NPGENERIC, "data", "dtype", "shape")
+}
+
+
 def _is_marked(obj: Mapping[Any, Any], marker: str) -> bool:
-    return obj.get(marker.encode()) is True or obj.get(marker) is True
+    as_bytes, as_str = _SPELLINGS[marker]
+    return obj.get(as_bytes) is True or obj.get(as_str) is True
 
 
 def _unpack_numpy(obj: dict[Any, Any]) -> object:

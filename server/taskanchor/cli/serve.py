@@ -72,7 +72,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         parser, "--max-batch-size", 16, "most act calls of different sessions per forward", type=int
     )
     _option(
-        parser, "--max-wait-ms", 2.0, "how long a call waits for others to batch with", type=float
+        parser,
+        "--max-wait-ms",
+        2.0,
+        "how long a call waits for other sessions expected within it",
+        type=float,
     )
     _option(
         parser,

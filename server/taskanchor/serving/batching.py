@@ -2,10 +2,13 @@
 
 Calls queue up on the event loop; one worker takes the first, waits at most `max_wait_ms` for
 more (up to `max_batch_size`) and runs the batch in the inference thread, so the event loop keeps
-answering (health checks, other transports) during a forward. Calls that arrive during a forward
-form the next batch. One forward runs at a time: the accelerator is the bottleneck, and a model
-is not safe to call from two threads. When a batch fails, its calls are run again one by one, so
-one bad input fails only its own call.
+answering (health checks, other transports) during a forward. The wait is only for sessions that
+are expected: one whose calls came a gap apart is expected again a gap after its last call,
+give or take the wait itself. A robot served alone, or one whose neighbours have paused, starts its
+forward at once instead of paying the wait (and the wake-ups after it) on every call. Calls that
+arrive during a forward form the next batch. One forward runs at a time: the accelerator is the
+bottleneck, and a model is not safe to call from two threads. When a batch fails, its calls are
+run again one by one, so one bad input fails only its own call.
 
 Company: a session whose client sent its next call within `company_wait_ms` of getting its last
 reply (a client acting back to back) is expected again soon after each reply. The batch waits
@@ -29,13 +32,15 @@ from taskanchor.policy import PolicyInput, PolicyOutput
 
 log = logging.getLogger(__name__)
 
+TIMER_TICK_S = 0.001  # asyncio's selector sleeps in whole milliseconds
+
 ActBatch = Callable[[Sequence[PolicyInput]], list[PolicyOutput]]
 
 
 @dataclass(frozen=True)
 class BatchingConfig:
     """max_batch_size: the most calls one forward takes; max_wait_ms: how long the first call of
-    a batch waits for company (0: only what is queued already)."""
+    a batch waits for sessions expected within that time (0: only what is queued already)."""
 
     max_batch_size: int = 16
     max_wait_ms: float = 2.0
@@ -94,6 +99,34 @@ class _Company:
         return sum(1 for k in self._eager if now - self._replied.get(k, -1e9) <= self.window_s)
 
 
+class _Expected:
+    """When each session's next call is expected: a gap (between its last two calls) after its
+    last, give or take the wait. A session more than a gap late has paused and is forgotten until
+    it calls twice more."""
+
+    def __init__(self) -> None:
+        self._calls: dict[str, tuple[float, float | None]] = {}  # key -> (last call, gap)
+
+    def arrived(self, key: str, now: float) -> None:
+        last = self._calls.get(key)
+        self._calls[key] = (now, None if last is None else now - last[0])
+
+    def any_within(self, now: float, window_s: float, exclude: set[str]) -> bool:
+        """Whether a session not in `exclude` is expected to call within `window_s` of now."""
+        expected, paused = False, []
+        for key, (last, gap) in self._calls.items():
+            if gap is None or key in exclude:
+                continue
+            late = now - (last + gap)
+            if late > gap:
+                paused.append(key)
+            elif abs(late) <= window_s:
+                expected = True
+        for key in paused:
+            del self._calls[key]
+        return expected
+
+
 class MicroBatcher:
     def __init__(
         self,
@@ -109,6 +142,7 @@ class MicroBatcher:
         self._queue: asyncio.Queue[_Pending] = asyncio.Queue()
         self._worker: asyncio.Task[None] | None = None
         self._company = _Company(config.company_wait_ms / 1000.0)
+        self._expected = _Expected()
         self._last_forward_s = 0.0
 
     def start(self) -> None:
@@ -134,6 +168,7 @@ class MicroBatcher:
         now = time.perf_counter()
         if key is not None:
             self._company.arrived(key, now)
+            self._expected.arrived(key, now)
         self._queue.put_nowait(_Pending(policy_input, future, now, key))
         return await future
 
@@ -148,13 +183,18 @@ class MicroBatcher:
         loop = asyncio.get_running_loop()
         start = loop.time()
         deadline = start + self._config.max_wait_ms / 1000.0
-        company_deadline = start + min(self._company.window_s, self._last_forward_s)
+        company_s = min(self._company.window_s, self._last_forward_s)
+        # A wait shorter than the loop's timer tick (epoll's 1 ms) lasts a whole tick: for a
+        # forward that short, running twice is cheaper than waiting.
+        company_deadline = start + (company_s if company_s >= TIMER_TICK_S else 0.0)
         while len(batch) < self._config.max_batch_size:
             if not self._queue.empty():
                 batch.append(self._queue.get_nowait())
                 continue
             now = loop.time()
             remaining = deadline - now
+            if not self._others_expected(batch, remaining):
+                remaining = 0.0  # everyone expected within the wait is here
             if remaining <= 0 and self._company.due(time.perf_counter()):
                 remaining = company_deadline - now
             if remaining <= 0:
@@ -163,6 +203,13 @@ class MicroBatcher:
                 batch.append(await asyncio.wait_for(self._queue.get(), remaining))
         # A caller that gave up (a dropped connection) needs no forward.
         return [pending for pending in batch if not pending.future.done()]
+
+    def _others_expected(self, batch: list[_Pending], within_s: float) -> bool:
+        """Whether a session without a call in `batch` is expected within `within_s`."""
+        if within_s <= 0:
+            return False
+        keys = {pending.key for pending in batch if pending.key is not None}
+        return self._expected.any_within(time.perf_counter(), within_s, keys)
 
     async def _forward(self, batch: list[_Pending]) -> None:
         started = time.perf_counter()

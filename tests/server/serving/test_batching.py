@@ -156,19 +156,76 @@ def test_back_to_back_sessions_are_waited_for_and_share_one_forward():
 def test_a_paced_session_is_not_waited_for():
     config = BatchingConfig(max_batch_size=16, max_wait_ms=0.0, company_wait_ms=200.0)
 
-    async def scenario() -> list[float]:
-        policy = EchoPolicy(delay_s=0.01)
-        with ThreadPoolExecutor(1) as executor:
-            batcher = MicroBatcher(policy.act_batch, config, executor)
-            batcher.start()
-            try:
-                waits = []
-                for _ in range(3):
-                    # "slow" comes back after 0.3 s: not eager, so "fast" never waits for it
-                    waits.append((await batcher.submit(_input(0), key="slow")).queue_ms)
-                    await asyncio.sleep(0.3)
-                return waits
-            finally:
-                await batcher.close()
+    async def scenario(batcher: MicroBatcher) -> list[float]:
+        waits = []
+        for _ in range(3):
+            # "slow" comes back after 0.3 s: not eager, so "fast" never waits for it
+            waits.append((await batcher.submit(_input(0), key="slow")).queue_ms)
+            await asyncio.sleep(0.3)
+        return waits
 
-    assert max(asyncio.run(scenario())) < 100  # far below the 200 ms it could have waited
+    waits = asyncio.run(_on_batcher(config, 0.01, scenario))
+    assert max(waits) < 100  # far below the 200 ms it could have waited
+
+
+async def _paced(config: BatchingConfig, offsets_s: dict[str, float], period_s: float, rounds: int):
+    """Sessions calling every `period_s`, each `offsets_s[key]` into the period; every call's
+    (key, queue_ms, batch_size)."""
+    policy = EchoPolicy(delay_s=0.005)
+    calls: list[tuple[str, float, int]] = []
+    with ThreadPoolExecutor(1) as executor:
+        batcher = MicroBatcher(policy.act_batch, config, executor)
+        batcher.start()
+        loop = asyncio.get_running_loop()
+        begin = loop.time()
+
+        async def client(key: str) -> None:
+            for n in range(rounds):
+                await asyncio.sleep(max(0.0, begin + n * period_s + offsets_s[key] - loop.time()))
+                out = await batcher.submit(_input(0), key=key)
+                calls.append((key, out.queue_ms, out.batch_size))
+
+        try:
+            await asyncio.gather(*(client(key) for key in offsets_s))
+        finally:
+            await batcher.close()
+    return calls
+
+
+def test_a_session_alone_does_not_wait_for_company_that_is_not_expected():
+    config = BatchingConfig(max_batch_size=16, max_wait_ms=100.0, company_wait_ms=0.0)
+    calls = asyncio.run(_paced(config, {"robot": 0.0}, period_s=0.05, rounds=6))
+    assert max(queue_ms for _, queue_ms, _ in calls) < 50  # it could have waited 100 ms each
+
+
+def test_a_session_expected_within_the_wait_is_waited_for():
+    # "late" calls 20 ms after "early" in every period: from the third period on it is expected
+    config = BatchingConfig(max_batch_size=16, max_wait_ms=60.0, company_wait_ms=0.0)
+    calls = asyncio.run(_paced(config, {"early": 0.0, "late": 0.02}, period_s=0.15, rounds=6))
+    shared = [size for key, _, size in calls if key == "early"]
+    assert shared[0] == 1 and shared[-3:] == [2, 2, 2]
+
+
+def test_a_session_that_paused_is_no_longer_waited_for():
+    config = BatchingConfig(max_batch_size=16, max_wait_ms=100.0, company_wait_ms=0.0)
+
+    async def scenario(batcher: MicroBatcher) -> list[float]:
+        for _ in range(3):  # "gone" calls every 20 ms, then stops
+            await batcher.submit(_input(0), key="gone")
+            await asyncio.sleep(0.02)
+        await asyncio.sleep(0.3)  # now later than the wait and than a gap
+        return [(await batcher.submit(_input(1), key="robot")).queue_ms for _ in range(3)]
+
+    assert max(asyncio.run(_on_batcher(config, 0.005, scenario))) < 50
+
+
+async def _on_batcher(config: BatchingConfig, delay_s: float, scenario):
+    """`scenario(batcher)` on a running batcher over an `EchoPolicy` of `delay_s`."""
+    policy = EchoPolicy(delay_s=delay_s)
+    with ThreadPoolExecutor(1) as executor:
+        batcher = MicroBatcher(policy.act_batch, config, executor)
+        batcher.start()
+        try:
+            return await scenario(batcher)
+        finally:
+            await batcher.close()

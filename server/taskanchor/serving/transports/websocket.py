@@ -10,6 +10,7 @@ connection closes with 1011 (1008 for authentication).
 from __future__ import annotations
 
 import contextlib
+import functools
 import logging
 import time
 from collections.abc import Mapping
@@ -48,11 +49,18 @@ def image_key(metadata: PolicyMetadata, camera: str) -> str:
     return f"observation/{camera}_image"
 
 
-def observation_from_openpi(frame: Mapping[str, Any], metadata: PolicyMetadata) -> dict[str, Any]:
-    """The service's `{"images", "state"}` from an openpi observation dict."""
+@functools.lru_cache(maxsize=4)  # one policy per server: built once, not per frame
+def _openpi_layout(metadata: PolicyMetadata) -> tuple[dict[str, str], list[str], frozenset[str]]:
+    """openpi's key of each camera -> the camera; the keys a frame needs; those it may hold."""
     keys = {image_key(metadata, camera.name): camera.name for camera in metadata.cameras}
     expected = sorted([*keys, STATE_KEY])
-    unknown = sorted(set(frame) - {*expected, PROMPT_KEY, SEED_KEY})
+    return keys, expected, frozenset([*expected, PROMPT_KEY, SEED_KEY])
+
+
+def observation_from_openpi(frame: Mapping[str, Any], metadata: PolicyMetadata) -> dict[str, Any]:
+    """The service's `{"images", "state"}` from an openpi observation dict."""
+    keys, expected, allowed = _openpi_layout(metadata)
+    unknown = sorted(set(frame) - allowed)
     missing = [key for key in expected if key not in frame]
     if unknown or missing:
         raise InvalidObservation(
