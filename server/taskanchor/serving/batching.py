@@ -33,6 +33,7 @@ from taskanchor.policy import PolicyInput, PolicyOutput
 log = logging.getLogger(__name__)
 
 TIMER_TICK_S = 0.001  # asyncio's selector sleeps in whole milliseconds
+SEEN_ONCE_S = 60.0  # a session that called once and not again for this long is forgotten
 
 ActBatch = Callable[[Sequence[PolicyInput]], list[PolicyOutput]]
 
@@ -115,12 +116,10 @@ class _Expected:
         """Whether a session not in `exclude` is expected to call within `window_s` of now."""
         expected, paused = False, []
         for key, (last, gap) in self._calls.items():
-            if gap is None or key in exclude:
-                continue
-            late = now - (last + gap)
-            if late > gap:
+            late = now - last - (gap or 0.0)
+            if late > (gap or SEEN_ONCE_S):
                 paused.append(key)
-            elif abs(late) <= window_s:
+            elif gap is not None and key not in exclude and abs(late) <= window_s:
                 expected = True
         for key in paused:
             del self._calls[key]
