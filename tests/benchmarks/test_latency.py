@@ -86,7 +86,9 @@ def test_overhead_concurrency_and_efficiency_sections(quick_results: dict) -> No
     for rows in levels:
         assert [r["sessions"] for r in rows] == sessions
         for row in rows:
-            assert row["calls"] > 0 and row["throughput_per_s"] > 0
+            # the window stays open until every session has a call in it, however slow the CPU
+            assert row["calls"] >= row["sessions"] and row["throughput_per_s"] > 0
+            assert row["window_s"] >= quick_results["config"]["duration_s"]
             assert row["client_cpu_share"] > 0 and row["server_cpu_share"] >= 0
     for rows in concurrency["batched"].values():
         assert all(r["of_ceiling"] > 0 for r in rows)

@@ -3,8 +3,10 @@ batched throughput against the model's own ceiling.
 
 Each session is a client process of its own (`back_to_back`) with the thin client over HTTP
 msgpack or gRPC, calling `session.act` on the same observation in a loop: first `burn_in_s`
-unrecorded (every batch shape warms up), then `duration_s` recorded. Throughput = act calls
-completed in the recorded window / its length; latency = those calls' own. The server's
+unrecorded (every batch shape warms up), then at least `duration_s` recorded, and on until
+every session has a call in the window (on a loaded machine one call can outlast the shortest
+window). Throughput = act calls completed in the recorded window / its length; latency = those
+calls' own. The server's
 batch-size histogram (`/metrics`) read at both ends of the window gives the mean batch size;
 the CPU seconds of the server (/proc) and of the client processes (measured in them) over the
 window say how much of this machine the clients took. Batching off is the same server with
@@ -80,36 +82,50 @@ def run_level(
     config: LatencyConfig,
 ) -> dict[str, Any]:
     """`sessions` client processes of `pool`, one session each, against the server; `manager`
-    makes the barrier they start at."""
-    start = manager.Barrier(sessions + 1)
-    images, state = dict(observation.images), observation.state
-    target = _target(endpoints, transport)
-    run = Run(target, INSTRUCTION, images, state, start, config.burn_in_s, config.duration_s)
+    makes the barrier they start at and the queue and event that close the window."""
+    start, counted, stop = manager.Barrier(sessions + 1), manager.Queue(), manager.Event()
+    run = Run(
+        target=_target(endpoints, transport),
+        instruction=INSTRUCTION,
+        images=dict(observation.images),
+        state=observation.state,
+        start=start,
+        counted=counted,
+        stop=stop,
+        burn_in_s=config.burn_in_s,
+        duration_s=config.duration_s,
+    )
     pending = pool.map_async(act_back_to_back, [run] * sessions)
     start.wait(TIMEOUT_S)
     window = run.window(time.monotonic())
     time.sleep(max(0.0, window[0] - time.monotonic()))
     before, server_before = server_counters(endpoints.http_url), cpu_s(endpoints.pid)
     time.sleep(max(0.0, window[1] - time.monotonic()))
+    for _ in range(sessions):
+        counted.get(timeout=TIMEOUT_S)
+    end = time.monotonic()
     after, server_after = server_counters(endpoints.http_url), cpu_s(endpoints.pid)
+    stop.set()
     done = pending.get(TIMEOUT_S + config.duration_s)
-    inside = [(end - begin) * 1e3 for one in done for begin, end in one["calls"]]
+    seconds = end - window[0]
+    inside = [(e - b) * 1e3 for one in done for b, e in one["calls"] if e <= end]
     delta = {name: after[name] - before[name] for name in after}
     forwards = delta[BATCHES[1]]
     calls = len(inside)
-    client_cpu_s = sum(one["cpu_s"] for one in done)
+    client_cpu_share = sum(one["cpu_s"] / one["wall_s"] for one in done)
     return {
         "sessions": sessions,
         "calls": calls,
-        "throughput_per_s": calls / config.duration_s,
-        "latency": LatencyStats.from_samples(inside).to_dict() if inside else None,
+        "window_s": seconds,
+        "throughput_per_s": calls / seconds,
+        "latency": LatencyStats.from_samples(inside).to_dict(),
         "mean_batch_size": delta[BATCHES[0]] / forwards if forwards else None,
         # where throughput goes: the model's busy share, and its forwards' length in the server
-        "model_busy_share": delta[BUSY] / config.duration_s,
+        "model_busy_share": delta[BUSY] / seconds,
         "server_forward_ms": delta[BUSY] / forwards * 1e3 if forwards else None,
-        "server_cpu_share": (server_after - server_before) / config.duration_s,
-        "client_cpu_share": client_cpu_s / config.duration_s,
-        "client_cpu_ms_per_call": client_cpu_s / calls * 1e3 if calls else None,
+        "server_cpu_share": (server_after - server_before) / seconds,
+        "client_cpu_share": client_cpu_share,
+        "client_cpu_ms_per_call": client_cpu_share * seconds / calls * 1e3,
     }
 
 
