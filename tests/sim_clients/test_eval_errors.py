@@ -16,6 +16,7 @@ from pathlib import Path
 import pytest
 
 from taskanchor_sim.cli import main
+from taskanchor_sim.evaluation.remote import server_opener
 
 LONG_TASK = "PutBackBlock"  # 300 steps: an episode still runs when the test strikes
 
@@ -146,3 +147,32 @@ def test_a_server_that_dies_mid_run_fails_naming_the_episode(
     assert last.startswith(f"taskanchor-sim eval: error: {LONG_TASK} seed 1000")
     assert "Traceback" not in stderr
     wait_for(lambda: group_gone(command.pid), 10, "the worker processes to exit")
+
+
+class InterruptedServer:
+    """A client whose server opens or closes the session while Ctrl-C strikes the caller."""
+
+    def __init__(self, strike_on: str) -> None:
+        self.strike_on, self.opened, self.closed = strike_on, 0, 0
+
+    def _strike(self, call: str) -> None:
+        if call == self.strike_on:
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)  # the request is on its way when the interrupt lands
+
+    def create_session(self, instruction: str, seed: int) -> InterruptedServer:
+        self._strike("create")
+        self.opened += 1  # the server's reply
+        return self
+
+    def close(self) -> None:
+        self._strike("close")
+        self.closed += 1
+
+
+@pytest.mark.parametrize("strike_on", ["create", "close"])
+def test_ctrl_c_while_a_session_opens_or_closes_still_closes_it(strike_on):
+    server = InterruptedServer(strike_on)
+    with pytest.raises(KeyboardInterrupt), server_opener(server)("pick", seed=0):
+        pass
+    assert (server.opened, server.closed) == (1, 1)

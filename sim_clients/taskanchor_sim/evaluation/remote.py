@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import multiprocessing
 import signal
+import threading
 import time
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager, suppress
@@ -52,17 +53,25 @@ class ServerTarget:
 
 
 def server_opener(client: PolicyClient) -> SessionOpener:
+    """Sessions on the server, closed when the episode ends or fails. A Ctrl-C while one is
+    being opened or closed is raised once the call has returned: raised inside it, the session
+    the server had just opened would be lost to the client and stay open on the server."""
+
     @contextmanager
     def open_session(instruction: str, seed: int) -> Iterator[Any]:
-        session = client.create_session(instruction, seed=seed)
+        session = None
         try:
+            with _sigint_held():
+                session = client.create_session(instruction, seed=seed)
             yield session
         except BaseException:
-            # Best effort: the episode's own error is the one to report, not a failed close.
-            with suppress(PolicyServerError):
-                session.close()
+            if session is not None:
+                # Best effort: the episode's own error is the one to report, not a failed close.
+                with suppress(PolicyServerError), _sigint_held():
+                    session.close()
             raise
-        session.close()
+        with _sigint_held():
+            session.close()
 
     return open_session
 
@@ -122,6 +131,10 @@ def _sigint_held() -> Iterator[None]:
     only records it, since another thread of this process (tqdm's monitor) may take the signal,
     and an interrupt in the middle of starting a worker would leave it reading half its start-up
     data (an EOFError traceback after our message)."""
+    main = threading.current_thread() is threading.main_thread()
+    if not main or signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        yield  # nothing to hold: Python handles signals in the main thread only; a worker ignores
+        return
     taken: list[int] = []
     handler = signal.signal(signal.SIGINT, lambda number, _: taken.append(number))
     previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
