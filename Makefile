@@ -38,8 +38,12 @@ lint: $(DEV_STAMP)
 	$(BIN)/ruff format --check .
 	$(BIN)/hadolint Dockerfile
 
+# Two workers, a test file each at a time (its module fixtures, such as a live server, stay
+# with it); the tests pin torch to one thread, so two workers fill this 2-core machine.
+TEST_WORKERS ?= 2
+
 test: lint
-	$(BIN)/python -m pytest -m "not slow"
+	$(BIN)/python -m pytest -m "not slow" -n $(TEST_WORKERS) --dist loadfile
 
 test-slow: $(DEV_STAMP)
 	$(BIN)/python -m pytest -m slow
