@@ -25,6 +25,8 @@ class EpisodeData:
     num_milestones: M >= 1, constant over the episode (None: no annotations)
     coordinate:     (T,) float32, p* = m / M         (None: no annotations)
     success:        episode outcome                    (None: the dataset does not record it)
+    objects:        (T, K) float32, the task's objects relative to the gripper, a training
+                    target only                        (None: the dataset does not record it)
     """
 
     episode_index: int
@@ -36,6 +38,7 @@ class EpisodeData:
     num_milestones: int | None = None
     coordinate: np.ndarray | None = None
     success: bool | None = None
+    objects: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         t = self.num_frames
@@ -51,6 +54,14 @@ class EpisodeData:
             _check(
                 arr.dtype == np.float32 and arr.ndim == 2 and arr.shape[0] == t,
                 f"{name} must be (T={t}, D) float32, got {arr.shape} {arr.dtype}",
+            )
+        if self.objects is not None:
+            _check(
+                self.objects.dtype == np.float32
+                and self.objects.ndim == 2
+                and self.objects.shape[0] == t,
+                f"objects must be (T={t}, K) float32, got {self.objects.shape} "
+                f"{self.objects.dtype}",
             )
         labels = (self.milestone, self.num_milestones, self.coordinate)
         _check(
@@ -82,7 +93,8 @@ def episode_from_frames(
     """Stack the simulator's per-frame dicts into an EpisodeData, checking them on the way.
 
     Each frame: {"images": {cam: (H, W, 3) uint8}, "state": (S,), "action": (A,),
-    "milestone": int, "num_milestones": int, "coordinate": float, "success": bool}.
+    "milestone": int, "num_milestones": int, "coordinate": float, "success": bool}, and
+    optionally "objects": (K,) (the task's objects relative to the gripper, on every frame).
     Cameras, image sizes and state/action sizes are taken from frame 0; every other frame must
     match it, and num_milestones and success must not change within the episode.
     """
@@ -114,6 +126,10 @@ def episode_from_frames(
     for name, arr in (("state", state), ("action", action)):
         if arr.ndim != 2:
             raise ValueError(f"episode {episode_index}: {name} must be a vector per frame")
+    objects = None
+    if "objects" in first:
+        objects = _stack(frames, lambda f: f["objects"], "objects", episode_index)
+        objects = objects.astype(np.float32)
     num_milestones = _constant(frames, "num_milestones", episode_index)
     success = _constant(frames, "success", episode_index)
     if not isinstance(success, bool | np.bool_):
@@ -129,6 +145,7 @@ def episode_from_frames(
             num_milestones=int(num_milestones),
             coordinate=np.array([f["coordinate"] for f in frames], dtype=np.float32),
             success=bool(success),
+            objects=objects,
         )
     except ValueError as err:
         raise ValueError(f"episode {episode_index}: {err}") from err

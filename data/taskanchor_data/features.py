@@ -29,6 +29,9 @@ TASK_INDEX = "task_index"
 MILESTONE = "annotation.milestone"
 NUM_MILESTONES = "annotation.num_milestones"
 COORDINATE = "annotation.coordinate"
+# Where the task's objects are relative to the gripper (metres): a training target only, never
+# a policy input (docs/method.md section 5)
+OBJECTS = "annotation.objects"
 
 INDEX_FEATURES = (TIMESTAMP, FRAME_INDEX, EPISODE_INDEX, INDEX, TASK_INDEX)
 ANNOTATION_FEATURES = (MILESTONE, NUM_MILESTONES, COORDINATE)
@@ -147,10 +150,12 @@ def dataset_features(
     cameras: Mapping[str, FeatureSpec],
     state_names: Sequence[str],
     action_names: Sequence[str],
+    object_names: Sequence[str] = (),
 ) -> dict[str, FeatureSpec]:
     """The full, ordered feature set of a dataset written by this package.
 
     cameras: camera name (e.g. "main") -> its visual FeatureSpec.
+    object_names: the names of `annotation.objects`' values; none: no such feature.
     """
     features = {IMAGE_PREFIX + name: spec for name, spec in cameras.items()}
     features[STATE] = vector("float32", state_names)
@@ -158,6 +163,8 @@ def dataset_features(
     features[MILESTONE] = scalar("int64")
     features[NUM_MILESTONES] = scalar("int64")
     features[COORDINATE] = scalar("float32")
+    if object_names:
+        features[OBJECTS] = vector("float32", object_names)
     features[TIMESTAMP] = scalar("float32")
     for key in (FRAME_INDEX, EPISODE_INDEX, INDEX, TASK_INDEX):
         features[key] = scalar("int64")

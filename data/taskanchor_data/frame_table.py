@@ -17,6 +17,7 @@ from taskanchor_data.features import (
     INDEX,
     MILESTONE,
     NUM_MILESTONES,
+    OBJECTS,
     STATE,
     TASK_INDEX,
     TIMESTAMP,
@@ -53,6 +54,8 @@ def episode_table(
         INDEX: first_index + frame_index,
         TASK_INDEX: np.full(t, task_index, dtype=np.int64),
     }
+    if episode.objects is not None:
+        values[OBJECTS] = episode.objects
     schema = parquet_schema(features)
     columns = []
     for field in schema:

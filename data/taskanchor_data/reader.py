@@ -27,6 +27,7 @@ from taskanchor_data.features import (
     INDEX,
     MILESTONE,
     NUM_MILESTONES,
+    OBJECTS,
     STATE,
     TASK_INDEX,
     TIMESTAMP,
@@ -164,6 +165,10 @@ class LeRobotDataset:
                         np.float32, copy=False
                     ),
                 }
+            if OBJECTS in features:
+                labels["objects"] = numeric_column(rows, OBJECTS, features[OBJECTS]).astype(
+                    np.float32, copy=False
+                )
             task_index = int(rows.column(TASK_INDEX)[0].as_py())
             return EpisodeData(
                 episode_index=record.episode_index,

@@ -79,6 +79,8 @@ class DatasetWriter:
     root must not exist or be empty, unless overwrite=True, which deletes a previous dataset
     there (a folder holding only meta/, data/ and videos/); anything else is never deleted.
     Cameras, image sizes and state/action sizes are taken from the first episode.
+    `object_names` name the values of the episodes' `objects` (a training target, recorded
+    where the simulator knows it); episodes with objects need them.
     """
 
     def __init__(
@@ -91,6 +93,7 @@ class DatasetWriter:
         storage: StorageSettings | None = None,
         state_names: Sequence[str] = MOCAP_STATE_NAMES,
         action_names: Sequence[str] = MOCAP_ACTION_NAMES,
+        object_names: Sequence[str] = (),
     ) -> None:
         if int(fps) != fps or fps < 1:
             raise ValueError(f"fps must be a positive integer, got {fps}")
@@ -100,6 +103,7 @@ class DatasetWriter:
         self.storage = storage or StorageSettings()
         self._state_names = tuple(state_names)
         self._action_names = tuple(action_names)
+        self._object_names = tuple(object_names)
         _prepare_root(self.root, overwrite)
         self._features: dict[str, FeatureSpec] | None = None
         self._tasks: dict[str, int] = {}
@@ -216,16 +220,20 @@ class DatasetWriter:
                     )
                 video_info = self.storage.video.info(height, width, self.fps)
             cameras[cam] = camera_feature(height, width, self.storage.camera_dtype, video_info)
-        for what, names, arr in (
+        named = [
             ("state", self._state_names, episode.state),
             ("action", self._action_names, episode.action),
-        ):
+        ]
+        if episode.objects is not None:
+            named.append(("object", self._object_names, episode.objects))
+        for what, names, arr in named:
             if len(names) != arr.shape[1]:
                 raise ValueError(
                     f"episode {episode.episode_index}: {what} has {arr.shape[1]} dims but "
                     f"{len(names)} {what}_names {names}; pass {what}_names to DatasetWriter"
                 )
-        return dataset_features(cameras, self._state_names, self._action_names)
+        objects = self._object_names if episode.objects is not None else ()
+        return dataset_features(cameras, self._state_names, self._action_names, objects)
 
     def _write_rows(self, table: Any) -> None:
         """Append the episode's rows as one row group, opening the next data file when the

@@ -53,6 +53,11 @@ PROPRIOCEPTION: dict[str, tuple[str, ...]] = {
     "pose+motion": (*MOCAP_STATE_NAMES, *(f"d_{name}" for name in MOCAP_STATE_NAMES)),
 }
 
+# Slots of `TaskEnv.objects()`: more than any task of the suite has bodies (PutBackBlock: 7), so
+# that every task's recordings share one width; a task with fewer leaves the rest at zero.
+OBJECT_SLOTS = 8
+OBJECT_NAMES = tuple(f"object{i}.{axis}" for i in range(OBJECT_SLOTS) for axis in "xyz")
+
 
 def proprioception_for(state_dim: int) -> str:
     """The state a policy of `state_dim` inputs was recorded with (`PROPRIOCEPTION`)."""
@@ -243,6 +248,20 @@ class TaskEnv(gym.Env):
     def rest_height(self, body: str) -> float:
         """Height of a free body's origin when it rests on the table."""
         return float(self.model.body(body).pos[2])
+
+    @property
+    def object_bodies(self) -> tuple[str, ...]:
+        """The bodies of `objects()`' slots: the graspable ones, then the fixtures, by name."""
+        return (*sorted(self._graspables), *sorted(self._fixtures))
+
+    def objects(self) -> np.ndarray:
+        """(3 * OBJECT_SLOTS,) float32: each of `object_bodies` minus the gripper's position,
+        metres, zero past them. Simulator truth, recorded as a training target (the annotation
+        `annotation.objects`, docs/method.md section 5); never part of an observation."""
+        out = np.zeros((OBJECT_SLOTS, 3), np.float32)
+        for i, body in enumerate(self.object_bodies):
+            out[i] = self.body_pos(body) - self.gripper.pose[:3]
+        return out.reshape(-1)
 
     def body_pos(self, name: str) -> np.ndarray:
         return self.data.body(name).xpos.copy()

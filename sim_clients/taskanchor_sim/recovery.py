@@ -23,7 +23,14 @@ from tqdm import tqdm
 from taskanchor.policy import Policy
 from taskanchor_client.runtime import ExecutionProtocol, executed_prefix
 from taskanchor_data import DatasetWriter
-from taskanchor_sim.env import CONTROL_HZ, PROPRIOCEPTION, ROBOT_TYPE, TaskEnv, proprioception_for
+from taskanchor_sim.env import (
+    CONTROL_HZ,
+    OBJECT_NAMES,
+    PROPRIOCEPTION,
+    ROBOT_TYPE,
+    TaskEnv,
+    proprioception_for,
+)
 from taskanchor_sim.evaluation.inprocess import InProcessSession, execution_protocol
 from taskanchor_sim.rollout import make_env, run_handover_episode
 from taskanchor_sim.tasks import TASKS
@@ -89,7 +96,13 @@ def record_recovery(
     envs: dict[str, TaskEnv] = {}
     try:
         with (
-            DatasetWriter(out, fps=CONTROL_HZ, robot_type=ROBOT_TYPE, state_names=names) as writer,
+            DatasetWriter(
+                out,
+                fps=CONTROL_HZ,
+                robot_type=ROBOT_TYPE,
+                state_names=names,
+                object_names=OBJECT_NAMES,
+            ) as writer,
             tqdm(
                 jobs, desc="recovery", unit="episode", disable=not progress, dynamic_ncols=True
             ) as bar,

@@ -65,8 +65,9 @@ def run_expert_episode(
     """Run the task's expert for one episode and return every frame.
 
     Each frame is `{"images": {"main", "wrist"}, "state", "action", "milestone",
-    "num_milestones", "coordinate", "success"}`: the observation at step t, the expert's clean
-    action for it, and the labels of that observation (coordinate = milestone / M). Pass `env`
+    "num_milestones", "coordinate", "success", "objects"}`: the observation at step t, the
+    expert's clean action for it, and the labels of that observation (coordinate = milestone /
+    M; objects = `TaskEnv.objects()`, a training target). Pass `env`
     (from `make_env`) to reuse one environment across episodes; `hidden` forces the hidden
     variable; `proprioception` is what the state holds (`env.PROPRIOCEPTION`).
     """
@@ -189,6 +190,7 @@ def _episode(
                     "num_milestones": info["num_milestones"],
                     "coordinate": info["milestone"] / info["num_milestones"],
                     "success": info["success"],
+                    "objects": env.objects(),
                 }
             )
         obs, _, terminated, truncated, info = env.step(execute(action, obs))

@@ -391,3 +391,30 @@ def test_closing_without_episodes_is_an_error(tmp_path: Path) -> None:
     ):
         pass
     assert not (tmp_path / "ds/meta/info.json").exists()
+
+
+def test_the_objects_target_round_trips_with_its_names(tmp_path: Path) -> None:
+    rng = np.random.default_rng(0)
+    frames = make_frames(rng, 6)
+    for frame in frames:
+        frame["objects"] = rng.standard_normal(6).astype(np.float32)
+    names = ("object0.x", "object0.y", "object0.z", "object1.x", "object1.y", "object1.z")
+    ds = LeRobotDataset(write(tmp_path / "ds", [(TASKS[0], frames)], object_names=names))
+
+    assert ds.features["annotation.objects"].names == names
+    np.testing.assert_array_equal(ds.episode(0).objects, np.stack([f["objects"] for f in frames]))
+    plain = LeRobotDataset(write(tmp_path / "plain", make_episodes()))
+    assert "annotation.objects" not in plain.features and plain.episode(0).objects is None
+
+
+def test_objects_without_their_names_are_refused_before_anything_is_written(
+    tmp_path: Path,
+) -> None:
+    frames = make_frames(np.random.default_rng(0), 3)
+    for frame in frames:
+        frame["objects"] = np.zeros(3, np.float32)
+    with DatasetWriter(tmp_path / "ds", fps=10) as writer:
+        writer.add_episode(task=TASKS[0], frames=make_frames(np.random.default_rng(1), 3))
+        with pytest.raises(ValueError, match=r"object has 3 dims but 0 object_names"):
+            writer.add_episode(task=TASKS[0], frames=frames)
+        assert writer.num_episodes == 1

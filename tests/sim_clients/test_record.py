@@ -32,6 +32,23 @@ def test_record_writes_labelled_demonstrations(recorded):
         assert episode.images["main"].shape == (episode.num_frames, 96, 96, 3)
 
 
+def test_record_writes_where_the_objects_are_relative_to_the_gripper(recorded):
+    from taskanchor_sim.env import OBJECT_NAMES
+    from taskanchor_sim.rollout import make_env
+
+    dataset = LeRobotDataset(recorded)
+    assert dataset.features["annotation.objects"].names == OBJECT_NAMES
+    env = make_env("ObserveAndPick")
+    env.reset(seed=0)  # the first episode's seed: its first frame is this state
+    bodies = env.object_bodies
+    expected = np.stack([env.body_pos(b) - env.gripper.pose[:3] for b in bodies]).reshape(-1)
+    objects = dataset.episode(0).objects
+    np.testing.assert_allclose(objects[0, : len(expected)], expected, atol=1e-6)
+    assert not objects[:, len(expected) :].any()  # slots this task does not fill
+    # the gripper moves: the offsets change while the bodies stay where they are
+    assert np.abs(np.diff(objects[:, 0])).max() > 0.005
+
+
 def test_record_is_deterministic(recorded, tmp_path):
     again = tmp_path / "again"
     assert main(["record", "--task", "ObserveAndPick", "--episodes", "2", "--out", str(again)]) == 0

@@ -15,6 +15,9 @@ from taskanchor_train.cli import main
 from taskanchor_train.config import RETIRED_PARAMETERS, RETIRED_SWITCHES
 from taskanchor_train.recipes import RECIPES
 
+# Options added after the shipped policy was trained, each off in the default recipe, as it was.
+NEWER_SWITCHES = {"object_weight": 0.0}
+
 
 def _dry_run(*flags: str) -> dict:
     done = subprocess.run(
@@ -40,6 +43,8 @@ def test_the_default_recipe_prints_exactly_the_values_that_trained_the_shipped_p
         assert recorded.pop(switch) == off, switch
     for parameter in RETIRED_PARAMETERS:
         recorded.pop(parameter)
+    for switch, off in NEWER_SWITCHES.items():
+        assert switch not in recorded and printed["config"].pop(switch) == off, switch
     assert printed["config"] == recorded
     assert printed["overrides"] == {} == training["overrides"]
 

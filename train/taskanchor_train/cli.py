@@ -37,6 +37,7 @@ OVERRIDES = (
     ("lr", float, "the peak learning rate"),
     ("flow_samples", int, "the (noise, tau) draws per chunk in the flow loss"),
     ("twin_weight", float, "the weight of the stage-2 twin frames' loss"),
+    ("object_weight", float, "the weight of the objects' regression, a training-only target"),
     ("state_dropout", float, "the share of stage-1 samples with no proprioception, until..."),
     ("pose_steps", int, "...the last stage-1 updates, which always see the pose"),
 )

@@ -32,6 +32,7 @@ class TrainConfig:
     flow_samples: int = 1  # (noise, tau) draws per chunk in the flow-matching loss
     lambda_coord: float = 1.0  # L = L_act + lambda_coord * L_coord
     recon_weight: float = 1.0  # stage-1 auxiliary image reconstruction (keeps features generic)
+    object_weight: float = 0.0  # both stages: regress the objects' positions (objects.py); 0: off
     frame_stride: int = 2  # keep every n-th demonstration frame as a training sample
     replan_stride: int = 10  # control steps between replanning calls = between memory frames
     val_fraction: float = 0.05  # episodes held out for the periodic validation loss
@@ -56,7 +57,7 @@ class TrainConfig:
         )
         _require(0.0 <= self.val_fraction < 0.5, "val_fraction must be in [0, 0.5)")
         _require(
-            min(self.lambda_coord, self.recon_weight, self.twin_weight) >= 0,
+            min(self.lambda_coord, self.recon_weight, self.twin_weight, self.object_weight) >= 0,
             "loss weights must be >= 0",
         )
 

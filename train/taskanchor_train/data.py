@@ -22,6 +22,8 @@ class DemoData:
     milestone: (N,) int64    coordinate: (N,) float32 = p* = m / M
     offsets: (E + 1,) episode e holds frames offsets[e] .. offsets[e+1] - 1
     episode_task: (E,) index into `instructions`
+    objects: (N, K) float32, the objects relative to the gripper (a training target); None
+        where a dataset does not record them
     """
 
     images: np.ndarray
@@ -34,6 +36,7 @@ class DemoData:
     instructions: tuple[str, ...]
     cameras: tuple[str, ...]
     frame_stride: int
+    objects: np.ndarray | None = None
 
     @property
     def num_episodes(self) -> int:
@@ -86,6 +89,9 @@ def concatenate(parts: Sequence[DemoData]) -> DemoData:
         for part in parts
     ]
     starts = np.cumsum([0] + [p.num_frames for p in parts[:-1]])
+    objects = [p.objects for p in parts]
+    if any(o is None for o in objects) or len({o.shape[1] for o in objects}) > 1:
+        objects = None  # a target only some datasets record trains on none
     return DemoData(
         images=np.concatenate([p.images for p in parts]),
         state=np.concatenate([p.state for p in parts]),
@@ -100,6 +106,7 @@ def concatenate(parts: Sequence[DemoData]) -> DemoData:
         instructions=tuple(instructions),
         cameras=first.cameras,
         frame_stride=first.frame_stride,
+        objects=None if objects is None else np.concatenate(objects),
     )
 
 
@@ -133,6 +140,7 @@ def load_demos(
         "chunks": [],
         "milestone": [],
         "coordinate": [],
+        "objects": [],
     }
     offsets, tasks, instructions = [0], [], list(dataset.tasks)
     for episode in dataset.episodes(progress=progress):
@@ -145,6 +153,8 @@ def load_demos(
         parts["chunks"].append(action_chunks(actions, keep, horizon))
         parts["milestone"].append(episode.milestone[keep].astype(np.int64))
         parts["coordinate"].append(episode.coordinate[keep].astype(np.float32))
+        if episode.objects is not None:
+            parts["objects"].append(episode.objects[keep])
         offsets.append(end)
         tasks.append(instructions.index(episode.task))
     return DemoData(
@@ -158,4 +168,5 @@ def load_demos(
         instructions=tuple(instructions),
         cameras=tuple(cameras),
         frame_stride=frame_stride,
+        objects=np.concatenate(parts["objects"]) if len(parts["objects"]) == len(tasks) else None,
     )

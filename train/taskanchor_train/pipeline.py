@@ -45,6 +45,7 @@ from taskanchor_train.config import TrainConfig
 from taskanchor_train.data import DemoData, concatenate, load_demos
 from taskanchor_train.features import encode_all
 from taskanchor_train.loop import optimise
+from taskanchor_train.objects import ObjectProbe, proprioception_token
 from taskanchor_train.reconstruction import GridDecoder, reconstruction_loss
 from taskanchor_train.resume import SAVE_EVERY, Carry, Run
 from taskanchor_train.twins import twin_frames
@@ -216,6 +217,8 @@ def train_adapter(
     coordinate loss. The checkpoint names the factory and holds the adapter and normalisation.
     `resume`, `save_every`: as in `train`."""
     config = config or TrainConfig()
+    if config.object_weight > 0:
+        raise ValueError("object_weight trains the small VLA's fusion; a lab's own VLA is frozen")
     out = Path(out)
     data_dirs = [Path(data_dir)] if isinstance(data_dir, str | Path) else list(data_dir)
     torch.manual_seed(config.seed)
@@ -330,6 +333,7 @@ def _stage1(
         policy.backbone.load_state_dict(start.backbone.state_dict())
         policy.normalizer.load_state_dict(start.normalizer.state_dict())
     decoder = GridDecoder(backbone_config)
+    probe = _object_probe(data, backbone_config.d_model, config)
     backbone, batches = policy.backbone.train(), _Batches(data, policy)
     rng, generator = np.random.default_rng(config.seed), torch.Generator().manual_seed(config.seed)
 
@@ -345,6 +349,10 @@ def _stage1(
         recon_loss = reconstruction_loss(decoder, X, images)
         losses = {"action_loss": action_loss, "recon_loss": recon_loss}
         loss = action_loss + config.recon_weight * recon_loss
+        if probe is not None:
+            objects = torch.from_numpy(data.objects[frames])
+            losses["object_loss"] = probe.loss(proprioception_token(context), objects)
+            loss = loss + config.object_weight * losses["object_loss"]
         return {"loss": loss, **losses}
 
     val_frames = _validation_frames(data, val_ids, config)
@@ -359,8 +367,10 @@ def _stage1(
         backbone.train()
         return {"action_loss": float(loss)}
 
+    trained = {"policy": policy, "decoder": decoder, **_probe_module(probe)}
     params = [*backbone.parameters(), *decoder.parameters()]
-    carry = Carry({"policy": policy, "decoder": decoder}, {"batches": rng}, {"noise": generator})
+    params += [] if probe is None else list(probe.parameters())
+    carry = Carry(trained, {"batches": rng}, {"noise": generator})
     validation = validate if len(val_frames) else None
     optimise(params, step, steps, config, name, run, carry, validation, progress)
     return policy.eval()
@@ -410,6 +420,7 @@ def _stage2(
         torch.Generator().manual_seed(config.seed + 1),
     )
     episodes = config.batch_size // config.queries_per_episode
+    probe = None if frozen_backbone else _object_probe(data, backbone.config.d_model, config)
     twins = twin_frames(data, features, config.memory_stride) if config.twin_weight > 0 else None
     if twins is not None and progress:
         print(f"twin frames: {np.mean(twins >= 0):.1%} of the frames", file=sys.stderr)
@@ -427,15 +438,30 @@ def _stage2(
         prompts = batches.prompts(own, True, data.coordinate[twin])
         return backbone.action_loss(X[rows], prompts, norm.state(raw_state), chunk, g)
 
+    def action_losses(
+        X: torch.Tensor, prompts: list[str], frames: np.ndarray, g: torch.Generator, k: int
+    ) -> dict[str, torch.Tensor]:
+        """The flow loss, and the objects' loss from the same fusion pass where it is on."""
+        state, chunk = batches.targets(frames)
+        context, mask = backbone.context(X, prompts, state)
+        head = backbone.action_head
+        parts = {"action_loss": head.loss(chunk, context, mask, g, k, head.condition(X))}
+        if probe is not None:
+            objects = torch.from_numpy(data.objects[frames])
+            parts["object_loss"] = probe.loss(proprioception_token(context), objects)
+        return parts
+
+    def weighted(parts: dict[str, torch.Tensor]) -> torch.Tensor:
+        return parts["action_loss"] + config.object_weight * parts.get("object_loss", 0.0)
+
     def losses(frames_or_steps, train: bool) -> dict[str, torch.Tensor]:
         g = generator if train else torch.Generator().manual_seed(0)
         k = config.flow_samples if train else 1
         if adapter is None:
             frames = frames_or_steps
-            state, chunk = batches.targets(frames)
             X = features[frames].float()
-            loss = backbone.action_loss(X, batches.prompts(frames, False), state, chunk, g, k)
-            return {"loss": loss, "action_loss": loss}
+            parts = action_losses(X, batches.prompts(frames, False), frames, g, k)
+            return {"loss": weighted(parts), **parts}
         steps = frames_or_steps
         out_ = adapter.forward_episodes(
             features[steps.frames].float(),
@@ -443,14 +469,13 @@ def _stage2(
             torch.from_numpy(steps.query),
         )
         X = out_.X_tilde if variant.uses_residual else features[steps.samples].float()
-        state, chunk = batches.targets(steps.samples)
         prompts = batches.prompts(steps.samples, variant.uses_coordinate)  # teacher forcing: p*
-        parts = {"action_loss": backbone.action_loss(X, prompts, state, chunk, g, k)}
+        parts = action_losses(X, prompts, steps.samples, g, k)
         if twins is not None:
             parts["twin_loss"] = twin_loss(X, steps.samples, g)
         coord_loss = F.mse_loss(out_.p, torch.from_numpy(data.coordinate[steps.samples]))
         return {
-            "loss": parts["action_loss"]
+            "loss": weighted(parts)
             + config.lambda_coord * coord_loss
             + config.twin_weight * parts.get("twin_loss", 0.0),
             **parts,
@@ -489,9 +514,11 @@ def _stage2(
     for m in modules:
         m.train()
     params = downstream + ([] if adapter is None else list(adapter.parameters()))
+    params += [] if probe is None else list(probe.parameters())
     # a lab's frozen backbone comes from its factory: the state keeps what training changes
     trained = {"adapter": adapter, "normalizer": policy.normalizer} if frozen_backbone else None
-    carry = Carry(trained or {"policy": policy}, {"batches": rng}, {"noise": generator})
+    trained = trained or {"policy": policy, **_probe_module(probe)}
+    carry = Carry(trained, {"batches": rng}, {"noise": generator})
     validation = validate if val_batch is not None else None
     optimise(
         params,
@@ -504,6 +531,23 @@ def _stage2(
         validation,
         progress,
     )
+
+
+def _object_probe(data: DemoData, d_model: int, config: TrainConfig) -> ObjectProbe | None:
+    """The objects' probe where `object_weight` asks for it (built on the data's targets)."""
+    if config.object_weight == 0:
+        return None
+    if data.objects is None:
+        raise ValueError(
+            "object_weight > 0 needs the objects' positions (annotation.objects) in every "
+            "dataset: record them with `taskanchor-sim record`, or set the weight to 0"
+        )
+    return ObjectProbe(d_model, data.objects)
+
+
+def _probe_module(probe: ObjectProbe | None) -> dict[str, torch.nn.Module]:
+    """The probe among a phase's trained modules (its resumable state), where there is one."""
+    return {} if probe is None else {"object_probe": probe}
 
 
 def _require_widths(data: DemoData, state_dim: int, action_dim: int, model: Path | str) -> None:

@@ -1,8 +1,9 @@
 """`taskanchor-sim record`: expert demonstrations as a LeRobotDataset v3 with milestone labels.
 
-Every frame carries its milestone m and coordinate p* = m / M. Episodes the expert fails are
-left out (and counted), so the dataset holds demonstrations of success only; seeds are taken in
-order from `--seed-start`, so the same command writes the same dataset.
+Every frame carries its milestone m and coordinate p* = m / M, and where the task's objects are
+relative to the gripper (`annotation.objects`, a training target only). Episodes the expert
+fails are left out (and counted), so the dataset holds demonstrations of success only; seeds
+are taken in order from `--seed-start`, so the same command writes the same dataset.
 
 Cameras are stored as lossless PNG frames inside data/*.parquet, or with `--video` as H.264
 mp4 files under videos/ (LeRobot's video-backed layout: far smaller, lossy by a few intensity
@@ -21,7 +22,7 @@ from typing import Any
 from tqdm import tqdm
 
 from taskanchor_data import DatasetWriter, StorageSettings
-from taskanchor_sim.env import CONTROL_HZ, PROPRIOCEPTION, ROBOT_TYPE
+from taskanchor_sim.env import CONTROL_HZ, OBJECT_NAMES, PROPRIOCEPTION, ROBOT_TYPE
 from taskanchor_sim.rollout import run_expert_episode
 from taskanchor_sim.tasks import TASKS
 
@@ -84,6 +85,7 @@ def run(args: argparse.Namespace) -> int:
             fps=CONTROL_HZ,
             robot_type=ROBOT_TYPE,
             state_names=PROPRIOCEPTION[args.proprioception],
+            object_names=OBJECT_NAMES,
             overwrite=args.overwrite,
             storage=StorageSettings(camera_dtype="video" if args.video else "image"),
         )
