@@ -42,6 +42,9 @@ Frame columns of data/*.parquet:
     annotation.milestone       int64 [1]         m: milestones completed so far, 0 .. M
     annotation.num_milestones  int64 [1]         M: milestones of the task (same on every frame)
     annotation.coordinate      float32 [1]       the task coordinate p* = m / M
+    annotation.objects         float32 [K]       optional: the task's bodies minus the gripper's
+                                                 position (names object<i>.x/y/z), a training
+                                                 target only, which the simulator records
 
 Annotating your own LeRobot v3 recording: add the three annotation.* columns to every frame of
 its data/*.parquet files (m rises from 0 to M as the demonstration completes each milestone),
