@@ -21,6 +21,7 @@ FRAME_KEYS = {
     "num_milestones",
     "coordinate",
     "success",
+    "objects",
 }
 
 

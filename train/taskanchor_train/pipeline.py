@@ -441,15 +441,18 @@ def _stage2(
     def action_losses(
         X: torch.Tensor, prompts: list[str], frames: np.ndarray, g: torch.Generator, k: int
     ) -> dict[str, torch.Tensor]:
-        """The flow loss, and the objects' loss from the same fusion pass where it is on."""
+        """The flow loss, and the objects' loss from the same fusion pass where it is on (a lab's
+        own VLA offers the action loss alone: backbone/interface.py)."""
         state, chunk = batches.targets(frames)
+        if probe is None:
+            return {"action_loss": backbone.action_loss(X, prompts, state, chunk, g, k)}
         context, mask = backbone.context(X, prompts, state)
         head = backbone.action_head
-        parts = {"action_loss": head.loss(chunk, context, mask, g, k, head.condition(X))}
-        if probe is not None:
-            objects = torch.from_numpy(data.objects[frames])
-            parts["object_loss"] = probe.loss(proprioception_token(context), objects)
-        return parts
+        objects = torch.from_numpy(data.objects[frames])
+        return {
+            "action_loss": head.loss(chunk, context, mask, g, k, head.condition(X)),
+            "object_loss": probe.loss(proprioception_token(context), objects),
+        }
 
     def weighted(parts: dict[str, torch.Tensor]) -> torch.Tensor:
         return parts["action_loss"] + config.object_weight * parts.get("object_loss", 0.0)
