@@ -95,3 +95,14 @@ def test_a_run_with_the_probe_stopped_in_stage_1_resumes_to_the_uninterrupted_we
         expected = load_file(str(probed / folder / "model.safetensors"))
         resumed = load_file(str(out / folder / "model.safetensors"))
         assert all(torch.equal(expected[k], resumed[k]) for k in expected), folder or "stage 2"
+
+
+def test_object_weight_for_a_labs_own_vla_is_refused_before_anything_loads(tmp_path):
+    from taskanchor_train.config import TrainConfig
+    from taskanchor_train.pipeline import train_adapter
+
+    with pytest.raises(ValueError, match="a lab's own VLA is frozen"):
+        train_adapter(
+            tmp_path / "no-data", "no.such:factory", tmp_path / "run", TrainConfig(object_weight=1)
+        )
+    assert not (tmp_path / "run").exists()
