@@ -43,7 +43,7 @@ def test_the_probe_scores_in_units_of_each_values_spread():
     with torch.no_grad():
         probe.linear.weight.zero_()
         probe.linear.bias.zero_()  # predicts the mean of every value
-    loss = probe.loss(torch.zeros(3, 4), torch.from_numpy(objects))
+    loss = probe.loss(torch.zeros(3, 2, 4), objects)
     # the first value's targets are -1.22, 0 and 1.22 spreads; the constant one's 0 (floored std)
     assert loss.item() == pytest.approx((1.5 + 0 + 1.5 + 0 + 0 + 0) / 6, rel=1e-5)
 

@@ -25,13 +25,9 @@ class ObjectProbe(nn.Module):
         self.register_buffer("std", torch.from_numpy(std.astype(np.float32)))
         self.linear = nn.Linear(d_model, objects.shape[1])
 
-    def loss(self, token: torch.Tensor, objects: torch.Tensor) -> torch.Tensor:
-        """token: (B, d_model) the proprioception token   objects: (B, K) metres
+    def loss(self, context: torch.Tensor, objects: np.ndarray) -> torch.Tensor:
+        """context: (B, T + L + 1, d_model) the fusion's output, whose last token is the
+        proprioception's   objects: (B, K) metres
         -> the mean squared error, each value in units of its spread over the training data"""
-        target = (objects - self.mean) / self.std
-        return (self.linear(token) - target).pow(2).mean()
-
-
-def proprioception_token(context: torch.Tensor) -> torch.Tensor:
-    """The fusion's output (B, T + L + 1, d) -> its last token (B, d), the proprioception's."""
-    return context[:, -1]
+        target = (torch.from_numpy(objects) - self.mean) / self.std
+        return (self.linear(context[:, -1]) - target).pow(2).mean()

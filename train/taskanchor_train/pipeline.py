@@ -45,7 +45,7 @@ from taskanchor_train.config import TrainConfig
 from taskanchor_train.data import DemoData, concatenate, load_demos
 from taskanchor_train.features import encode_all
 from taskanchor_train.loop import optimise
-from taskanchor_train.objects import ObjectProbe, proprioception_token
+from taskanchor_train.objects import ObjectProbe
 from taskanchor_train.reconstruction import GridDecoder, reconstruction_loss
 from taskanchor_train.resume import SAVE_EVERY, Carry, Run
 from taskanchor_train.twins import twin_frames
@@ -350,8 +350,7 @@ def _stage1(
         losses = {"action_loss": action_loss, "recon_loss": recon_loss}
         loss = action_loss + config.recon_weight * recon_loss
         if probe is not None:
-            objects = torch.from_numpy(data.objects[frames])
-            losses["object_loss"] = probe.loss(proprioception_token(context), objects)
+            losses["object_loss"] = probe.loss(context, data.objects[frames])
             loss = loss + config.object_weight * losses["object_loss"]
         return {"loss": loss, **losses}
 
@@ -420,6 +419,7 @@ def _stage2(
         torch.Generator().manual_seed(config.seed + 1),
     )
     episodes = config.batch_size // config.queries_per_episode
+    # a lab's own VLA has no fusion to probe (train_adapter refuses the weight)
     probe = None if frozen_backbone else _object_probe(data, backbone.config.d_model, config)
     twins = twin_frames(data, features, config.memory_stride) if config.twin_weight > 0 else None
     if twins is not None and progress:
@@ -448,10 +448,9 @@ def _stage2(
             return {"action_loss": backbone.action_loss(X, prompts, state, chunk, g, k)}
         context, mask = backbone.context(X, prompts, state)
         head = backbone.action_head
-        objects = torch.from_numpy(data.objects[frames])
         return {
             "action_loss": head.loss(chunk, context, mask, g, k, head.condition(X)),
-            "object_loss": probe.loss(proprioception_token(context), objects),
+            "object_loss": probe.loss(context, data.objects[frames]),
         }
 
     def weighted(parts: dict[str, torch.Tensor]) -> torch.Tensor:
