@@ -45,6 +45,11 @@ Frame columns of data/*.parquet:
     annotation.objects         float32 [K]       optional: the task's bodies minus the gripper's
                                                  position (names object<i>.x/y/z), a training
                                                  target only, which the simulator records
+    annotation.on_plan         bool [1]          optional: the arm executed this frame's action
+                                                 (False where the recording steered it off the
+                                                 labelling expert's plan: a miss made on
+                                                 purpose, a policy's step), which the simulator
+                                                 records
 
 Annotating your own LeRobot v3 recording: add the three annotation.* columns to every frame of
 its data/*.parquet files (m rises from 0 to M as the demonstration completes each milestone),

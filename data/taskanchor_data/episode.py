@@ -27,6 +27,8 @@ class EpisodeData:
     success:        episode outcome                    (None: the dataset does not record it)
     objects:        (T, K) float32, the task's objects relative to the gripper, a training
                     target only                        (None: the dataset does not record it)
+    on_plan:        (T,) bool, the arm executed the frame's label (False: a recording steered
+                    it off the labelling expert's plan) (None: the dataset does not record it)
     """
 
     episode_index: int
@@ -39,6 +41,7 @@ class EpisodeData:
     coordinate: np.ndarray | None = None
     success: bool | None = None
     objects: np.ndarray | None = None
+    on_plan: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         t = self.num_frames
@@ -62,6 +65,11 @@ class EpisodeData:
                 and self.objects.shape[0] == t,
                 f"objects must be (T={t}, K) float32, got {self.objects.shape} "
                 f"{self.objects.dtype}",
+            )
+        if self.on_plan is not None:
+            _check(
+                self.on_plan.dtype == np.bool_ and self.on_plan.shape == (t,),
+                f"on_plan must be (T={t},) bool, got {self.on_plan.shape} {self.on_plan.dtype}",
             )
         labels = (self.milestone, self.num_milestones, self.coordinate)
         _check(
@@ -94,7 +102,8 @@ def episode_from_frames(
 
     Each frame: {"images": {cam: (H, W, 3) uint8}, "state": (S,), "action": (A,),
     "milestone": int, "num_milestones": int, "coordinate": float, "success": bool}, and
-    optionally "objects": (K,) (the task's objects relative to the gripper, on every frame).
+    optionally "objects": (K,) (the task's objects relative to the gripper, on every frame) and
+    "on_plan": bool (the arm executed the frame's action, on every frame or none).
     Cameras, image sizes and state/action sizes are taken from frame 0; every other frame must
     match it, and num_milestones and success must not change within the episode.
     """
@@ -130,6 +139,7 @@ def episode_from_frames(
     if "objects" in first:
         objects = _stack(frames, lambda f: f["objects"], "objects", episode_index)
         objects = objects.astype(np.float32)
+    on_plan = _on_plan(frames, episode_index)
     num_milestones = _constant(frames, "num_milestones", episode_index)
     success = _constant(frames, "success", episode_index)
     if not isinstance(success, bool | np.bool_):
@@ -146,6 +156,7 @@ def episode_from_frames(
             coordinate=np.array([f["coordinate"] for f in frames], dtype=np.float32),
             success=bool(success),
             objects=objects,
+            on_plan=on_plan,
         )
     except ValueError as err:
         raise ValueError(f"episode {episode_index}: {err}") from err
@@ -167,6 +178,26 @@ def _stack(
                 f"frame 0 has {shape}; all frames of an episode must have the same shapes"
             )
     return np.stack(arrays)
+
+
+def _on_plan(frames: Sequence[Mapping[str, Any]], episode_index: int) -> np.ndarray | None:
+    """The frames' "on_plan" flags as (T,) bool; None where no frame has one."""
+    flagged = [t for t, frame in enumerate(frames) if "on_plan" in frame]
+    if not flagged:
+        return None
+    if len(flagged) != len(frames):
+        lacking = next(t for t, frame in enumerate(frames) if "on_plan" not in frame)
+        raise ValueError(
+            f"episode {episode_index}: frame {lacking} has no on_plan but frame {flagged[0]} has "
+            "one; give it to every frame of an episode or to none"
+        )
+    for t, frame in enumerate(frames):
+        if not isinstance(frame["on_plan"], bool | np.bool_):
+            raise ValueError(
+                f"episode {episode_index}: on_plan must be a bool, got {frame['on_plan']!r} at "
+                f"frame {t}"
+            )
+    return np.array([frame["on_plan"] for frame in frames], dtype=np.bool_)
 
 
 def _constant(frames: Sequence[Mapping[str, Any]], key: str, episode_index: int) -> Any:

@@ -32,6 +32,10 @@ COORDINATE = "annotation.coordinate"
 # Where the task's objects are relative to the gripper (metres): a training target only, never
 # a policy input (docs/method.md section 5)
 OBJECTS = "annotation.objects"
+# Whether the arm executed the frame's label: False where a recording steered it off the
+# labelling expert's plan (a miss made on purpose, a policy's step), so the chunk of labels
+# from that frame was never followed
+ON_PLAN = "annotation.on_plan"
 
 INDEX_FEATURES = (TIMESTAMP, FRAME_INDEX, EPISODE_INDEX, INDEX, TASK_INDEX)
 ANNOTATION_FEATURES = (MILESTONE, NUM_MILESTONES, COORDINATE)
@@ -151,11 +155,13 @@ def dataset_features(
     state_names: Sequence[str],
     action_names: Sequence[str],
     object_names: Sequence[str] = (),
+    on_plan: bool = False,
 ) -> dict[str, FeatureSpec]:
     """The full, ordered feature set of a dataset written by this package.
 
     cameras: camera name (e.g. "main") -> its visual FeatureSpec.
     object_names: the names of `annotation.objects`' values; none: no such feature.
+    on_plan: whether the dataset has the `annotation.on_plan` flag.
     """
     features = {IMAGE_PREFIX + name: spec for name, spec in cameras.items()}
     features[STATE] = vector("float32", state_names)
@@ -165,6 +171,8 @@ def dataset_features(
     features[COORDINATE] = scalar("float32")
     if object_names:
         features[OBJECTS] = vector("float32", object_names)
+    if on_plan:
+        features[ON_PLAN] = scalar("bool")  # LeRobot's own flags (next.done) are bool scalars
     features[TIMESTAMP] = scalar("float32")
     for key in (FRAME_INDEX, EPISODE_INDEX, INDEX, TASK_INDEX):
         features[key] = scalar("int64")

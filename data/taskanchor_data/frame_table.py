@@ -18,6 +18,7 @@ from taskanchor_data.features import (
     MILESTONE,
     NUM_MILESTONES,
     OBJECTS,
+    ON_PLAN,
     STATE,
     TASK_INDEX,
     TIMESTAMP,
@@ -56,6 +57,8 @@ def episode_table(
     }
     if episode.objects is not None:
         values[OBJECTS] = episode.objects
+    if episode.on_plan is not None:
+        values[ON_PLAN] = episode.on_plan
     schema = parquet_schema(features)
     columns = []
     for field in schema:

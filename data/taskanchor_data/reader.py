@@ -28,6 +28,7 @@ from taskanchor_data.features import (
     MILESTONE,
     NUM_MILESTONES,
     OBJECTS,
+    ON_PLAN,
     STATE,
     TASK_INDEX,
     TIMESTAMP,
@@ -168,6 +169,10 @@ class LeRobotDataset:
             if OBJECTS in features:
                 labels["objects"] = numeric_column(rows, OBJECTS, features[OBJECTS]).astype(
                     np.float32, copy=False
+                )
+            if ON_PLAN in features:
+                labels["on_plan"] = numeric_column(rows, ON_PLAN, features[ON_PLAN]).astype(
+                    np.bool_, copy=False
                 )
             task_index = int(rows.column(TASK_INDEX)[0].as_py())
             return EpisodeData(

@@ -80,7 +80,9 @@ class DatasetWriter:
     there (a folder holding only meta/, data/ and videos/); anything else is never deleted.
     Cameras, image sizes and state/action sizes are taken from the first episode.
     `object_names` name the values of the episodes' `objects` (a training target, recorded
-    where the simulator knows it); episodes with objects need them.
+    where the simulator knows it); episodes with objects need them. `on_plan=True` writes the
+    episodes' `on_plan` flags (`annotation.on_plan`): then every episode needs them, and without
+    it none may carry them.
     """
 
     def __init__(
@@ -94,6 +96,7 @@ class DatasetWriter:
         state_names: Sequence[str] = MOCAP_STATE_NAMES,
         action_names: Sequence[str] = MOCAP_ACTION_NAMES,
         object_names: Sequence[str] = (),
+        on_plan: bool = False,
     ) -> None:
         if int(fps) != fps or fps < 1:
             raise ValueError(f"fps must be a positive integer, got {fps}")
@@ -104,6 +107,7 @@ class DatasetWriter:
         self._state_names = tuple(state_names)
         self._action_names = tuple(action_names)
         self._object_names = tuple(object_names)
+        self._on_plan = on_plan
         _prepare_root(self.root, overwrite)
         self._features: dict[str, FeatureSpec] | None = None
         self._tasks: dict[str, int] = {}
@@ -232,8 +236,20 @@ class DatasetWriter:
                     f"episode {episode.episode_index}: {what} has {arr.shape[1]} dims but "
                     f"{len(names)} {what}_names {names}; pass {what}_names to DatasetWriter"
                 )
+        if episode.on_plan is not None and not self._on_plan:
+            raise ValueError(
+                f"episode {episode.episode_index}: its frames carry on_plan, which this writer "
+                "does not write; pass on_plan=True to DatasetWriter"
+            )
+        if episode.on_plan is None and self._on_plan:
+            raise ValueError(
+                f"episode {episode.episode_index}: its frames carry no on_plan, which this "
+                "writer (on_plan=True) writes for every frame; flag each frame's 'on_plan'"
+            )
         objects = self._object_names if episode.objects is not None else ()
-        return dataset_features(cameras, self._state_names, self._action_names, objects)
+        return dataset_features(
+            cameras, self._state_names, self._action_names, objects, on_plan=self._on_plan
+        )
 
     def _write_rows(self, table: Any) -> None:
         """Append the episode's rows as one row group, opening the next data file when the

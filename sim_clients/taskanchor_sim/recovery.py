@@ -8,7 +8,10 @@ expert's actions, are written as a LeRobot dataset like `taskanchor-sim record`'
 beside the demonstrations (`taskanchor-train --data DEMOS --data RECOVERY`). With `from_start`
 every frame is written, the policy's own steps labelled with what the expert would have done
 there and with the task's true progress (DAgger): an episode whole from its first frame is what
-the memory trains on, and it holds the policy's own mistakes, such as a lift that missed.
+the memory trains on, and it holds the policy's own mistakes, such as a lift that missed. The
+policy's steps are marked off the expert's plan (`annotation.on_plan` False): the arm did not
+execute those labels, so training gives their chunks no action loss and they teach the memory
+only; the expert's steps from the handover on train both.
 """
 
 from __future__ import annotations
@@ -102,6 +105,7 @@ def record_recovery(
                 robot_type=ROBOT_TYPE,
                 state_names=names,
                 object_names=OBJECT_NAMES,
+                on_plan=True,
             ) as writer,
             tqdm(
                 jobs, desc="recovery", unit="episode", disable=not progress, dynamic_ncols=True

@@ -12,6 +12,13 @@ the steps where the expert holds still on purpose (cue phases, the scan, the fin
 stillness is what those task rules check. The noise stream is seeded from the episode seed, so
 a rollout is reproducible.
 
+With `misses > 0` (LiftThreeTimes) an expert that makes misses on purpose drives the arm (a
+blind lift before that share of the lifts, drawn from the episode seed) while the clean expert
+labels every frame: the labels are what the clean expert would do from where the arm is.
+Every frame's `on_plan` says whether the arm executed its label; it is False where the arm
+went its own way (a blind lift, a policy's step before a handover), never for DART's noise,
+whose labels are the corrections to learn.
+
 `run_present_only_episode` runs the present-only expert (no memory) the same way, noise-free.
 
 `run_handover_episode` lets another policy drive first and hands over to the expert at a given
@@ -61,21 +68,32 @@ def run_expert_episode(
     env: TaskEnv | None = None,
     hidden: int | None = None,
     proprioception: str = "pose",
+    misses: float = 0.0,
 ) -> ExpertEpisode:
     """Run the task's expert for one episode and return every frame.
 
     Each frame is `{"images": {"main", "wrist"}, "state", "action", "milestone",
-    "num_milestones", "coordinate", "success", "objects"}`: the observation at step t, the
-    expert's clean action for it, and the labels of that observation (coordinate = milestone /
-    M; objects = `TaskEnv.objects()`, a training target). Pass `env`
-    (from `make_env`) to reuse one environment across episodes; `hidden` forces the hidden
-    variable; `proprioception` is what the state holds (`env.PROPRIOCEPTION`).
+    "num_milestones", "coordinate", "success", "objects", "on_plan"}`: the observation at step
+    t, the expert's clean action for it, the labels of that observation (coordinate =
+    milestone / M; objects = `TaskEnv.objects()`, a training target), and whether the arm then
+    executed that action. Pass `env` (from `make_env`) to reuse one environment across
+    episodes; `hidden` forces the hidden variable; `proprioception` is what the state holds
+    (`env.PROPRIOCEPTION`); `misses` is the share of lifts an executing expert leads with a
+    blind lift (`MISS_TASKS` only; not together with `action_noise`).
     """
     if action_noise < 0:
         raise ValueError(f"action_noise must be >= 0, got {action_noise}")
+    if not 0 <= misses <= 1:
+        raise ValueError(f"misses must lie in [0, 1], got {misses}")
+    if misses > 0 and action_noise > 0:
+        raise ValueError("misses and action_noise do not combine: choose one or the other")
     env, obs, info = _reset(task, seed, image_size, env, hidden, proprioception)
     expert = make_expert(env)
     expert.reset()
+    if misses > 0:
+        executor = make_expert(env, misses=misses, seed=seed)
+        executor.reset()
+        return _episode(task, seed, env, obs, info, expert.act, lambda *_: executor.act())
     noise = np.random.default_rng([seed, _NOISE_STREAM])
     scale = np.array([1.0, 1.0, 1.0, YAW_NOISE_PER_METRE, 0.0]) * action_noise
 
@@ -84,7 +102,8 @@ def run_expert_episode(
         executed = action + scale * noise.standard_normal(5) if perturb else action
         return executed.astype(np.float32)
 
-    return _episode(task, seed, env, obs, info, expert.act, execute)
+    # DART's noise is no change of plan: the labels are the corrections to learn
+    return _episode(task, seed, env, obs, info, expert.act, execute, on_plan=lambda *_: True)
 
 
 def run_present_only_episode(
@@ -123,8 +142,9 @@ def run_handover_episode(
     `policy(observation)` returns the next actions to execute (a chunk's executed prefix); it is
     called again when they have run. The expert is consulted at every step from the start, so
     its program follows what the policy did (a stage the policy completed is skipped, an object
-    it dropped is picked again); its action is every frame's label. The result is the whole
-    episode's, so a failure before or after the handover counts.
+    it dropped is picked again); its action is every frame's label, and the policy's steps are
+    off its plan (`on_plan` False). The result is the whole episode's, so a failure before or
+    after the handover counts.
     """
     if handover < 0:
         raise ValueError(f"handover must be >= 0, got {handover}")
@@ -163,6 +183,10 @@ def _reset(
     return env, obs, info
 
 
+def _same(label: np.ndarray, executed: np.ndarray) -> bool:
+    return bool(np.array_equal(label, executed))
+
+
 def _episode(
     task: str,
     seed: int,
@@ -172,14 +196,17 @@ def _episode(
     act: Callable[[], np.ndarray],
     execute: Callable[[np.ndarray, dict[str, Any]], np.ndarray],
     record_from: int = 0,
+    on_plan: Callable[[np.ndarray, np.ndarray], bool] = _same,
 ) -> ExpertEpisode:
     """Step until the episode ends; each frame from step `record_from` on: the observation, the
     clean action (the label), the labels of the observation. `execute(action, observation)`
-    returns what is sent to the env."""
+    returns what is sent to the env; `on_plan(label, executed)` whether the arm followed the
+    label (default: the executed action is the label)."""
     frames: list[dict[str, Any]] = []
     steps = 0
     while steps < env.task.horizon:
         action = act()
+        executed = execute(action, obs)
         if steps >= record_from:
             frames.append(
                 {
@@ -191,9 +218,10 @@ def _episode(
                     "coordinate": info["milestone"] / info["num_milestones"],
                     "success": info["success"],
                     "objects": env.objects(),
+                    "on_plan": on_plan(action, executed),
                 }
             )
-        obs, _, terminated, truncated, info = env.step(execute(action, obs))
+        obs, _, terminated, truncated, info = env.step(executed)
         steps += 1
         if terminated or truncated:
             break

@@ -418,3 +418,53 @@ def test_objects_without_their_names_are_refused_before_anything_is_written(
         with pytest.raises(ValueError, match=r"object has 3 dims but 0 object_names"):
             writer.add_episode(task=TASKS[0], frames=frames)
         assert writer.num_episodes == 1
+
+
+def test_the_on_plan_flags_round_trip(tmp_path: Path) -> None:
+    rng = np.random.default_rng(0)
+    episodes = make_episodes(lengths=(6, 4))
+    for _, frames in episodes:
+        for frame in frames:
+            frame["on_plan"] = bool(rng.random() < 0.5)
+    ds = LeRobotDataset(write(tmp_path / "ds", episodes, on_plan=True))
+
+    assert ds.features["annotation.on_plan"].dtype == "bool"
+    assert ds.features["annotation.on_plan"].shape == (1,)
+    for i, (_, frames) in enumerate(episodes):
+        on_plan = ds.episode(i).on_plan
+        assert on_plan.dtype == np.bool_
+        np.testing.assert_array_equal(on_plan, [f["on_plan"] for f in frames])
+    plain = LeRobotDataset(write(tmp_path / "plain", make_episodes()))
+    assert "annotation.on_plan" not in plain.features and plain.episode(0).on_plan is None
+
+
+def test_on_plan_and_a_writer_that_does_not_declare_it_are_refused(tmp_path: Path) -> None:
+    flagged = make_frames(np.random.default_rng(0), 3)
+    for frame in flagged:
+        frame["on_plan"] = True
+    with DatasetWriter(tmp_path / "plain", fps=10) as writer:
+        writer.add_episode(task=TASKS[0], frames=make_frames(np.random.default_rng(1), 3))
+        with pytest.raises(ValueError, match=r"carry on_plan, .* pass on_plan=True"):
+            writer.add_episode(task=TASKS[0], frames=flagged)
+        assert writer.num_episodes == 1
+    with DatasetWriter(tmp_path / "flagged", fps=10, on_plan=True) as writer:
+        writer.add_episode(task=TASKS[0], frames=flagged)
+        with pytest.raises(ValueError, match=r"carry no on_plan, .*\(on_plan=True\)"):
+            writer.add_episode(task=TASKS[0], frames=make_frames(np.random.default_rng(1), 3))
+        assert writer.num_episodes == 1
+
+
+def test_on_plan_on_some_frames_only_is_refused(tmp_path: Path) -> None:
+    frames = make_frames(np.random.default_rng(0), 4)
+    frames[0]["on_plan"] = True
+    with DatasetWriter(tmp_path / "ds", fps=10, on_plan=True) as writer:
+        with pytest.raises(ValueError, match=r"frame 1 has no on_plan but frame 0 has one"):
+            writer.add_episode(task=TASKS[0], frames=frames)
+        for frame in frames:
+            frame["on_plan"] = 1
+        with pytest.raises(ValueError, match=r"on_plan must be a bool, got 1 at frame 0"):
+            writer.add_episode(task=TASKS[0], frames=frames)
+        for frame in frames:
+            frame["on_plan"] = np.bool_(False)  # numpy's bools are bools too
+        writer.add_episode(task=TASKS[0], frames=frames)
+    assert not LeRobotDataset(tmp_path / "ds").episode(0).on_plan.any()

@@ -35,6 +35,7 @@ def test_after_an_expert_drove_the_frames_are_the_expert_episode_from_the_handov
     for ours, theirs in zip(handed.frames, plain.frames[45:], strict=True):
         np.testing.assert_array_equal(ours["action"], theirs["action"])
         assert ours["milestone"] == theirs["milestone"]
+        assert ours["on_plan"] and theirs["on_plan"]  # the expert executed its own labels
 
 
 def test_the_expert_recovers_from_where_a_wandering_policy_left_the_gripper():
@@ -68,6 +69,10 @@ def test_from_start_the_policys_own_steps_carry_the_experts_labels():
     assert all(f["milestone"] == 0 for f in driven)  # the wandering made no progress
     # each label is the expert's own step, not the detour the policy executed
     assert all(np.linalg.norm(f["action"][:3] - far[:3]) > 0.01 for f in driven)
+    # so the policy's steps are off the expert's plan, the expert's own steps on it
+    assert [f["on_plan"] for f in episode.frames] == [False] * 30 + [True] * (
+        len(episode.frames) - 30
+    )
 
 
 def test_a_negative_handover_is_refused():

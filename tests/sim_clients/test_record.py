@@ -7,6 +7,7 @@ import pytest
 from taskanchor_data import LeRobotDataset
 from taskanchor_data.stats import QUANTILE_KEYS, QUANTILES
 from taskanchor_sim.cli import main
+from taskanchor_sim.rollout import run_expert_episode
 from taskanchor_sim.tasks import TASKS
 
 
@@ -47,6 +48,33 @@ def test_record_writes_where_the_objects_are_relative_to_the_gripper(recorded):
     assert not objects[:, len(expected) :].any()  # slots this task does not fill
     # the gripper moves: the offsets change while the bodies stay where they are
     assert np.abs(np.diff(objects[:, 0])).max() > 0.005
+
+
+def test_record_marks_every_frame_on_plan_without_misses(recorded):
+    dataset = LeRobotDataset(recorded)
+    assert dataset.features["annotation.on_plan"].dtype == "bool"
+    assert all(episode.on_plan.all() for episode in dataset.episodes())
+
+
+def test_record_with_misses_marks_the_frames_off_the_experts_plan(tmp_path):
+    out = tmp_path / "misses"
+    argv = ["record", "--task", "LiftThreeTimes", "--episodes", "1", "--image-size", "32"]
+    assert main([*argv, "--misses", "1.0", "--out", str(out)]) == 0
+    episode = LeRobotDataset(out).episode(0)
+    assert episode.success and 0 < (~episode.on_plan).sum() < episode.num_frames
+    plain = run_expert_episode("LiftThreeTimes", 0, image_size=32)
+    assert episode.num_frames > len(plain.frames)  # the blind lifts took their time
+
+
+def test_record_refuses_misses_where_they_cannot_be_made(tmp_path):
+    argv = ["record", "--episodes", "1", "--out", str(tmp_path / "x")]
+    with pytest.raises(SystemExit, match="--misses is an option of LiftThreeTimes"):
+        main([*argv, "--task", "all", "--misses", "0.5"])
+    with pytest.raises(SystemExit, match="do not combine"):
+        main([*argv, "--task", "LiftThreeTimes", "--misses", "0.5", "--action-noise", "0.01"])
+    with pytest.raises(SystemExit):  # argparse: a share lies in [0, 1]
+        main([*argv, "--task", "LiftThreeTimes", "--misses", "2"])
+    assert not (tmp_path / "x").exists()
 
 
 def test_record_is_deterministic(recorded, tmp_path):

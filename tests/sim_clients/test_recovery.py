@@ -6,6 +6,7 @@ import pytest
 
 from taskanchor.policy import load_policy
 from taskanchor_client.runtime import ExecutionProtocol
+from taskanchor_data import LeRobotDataset
 from taskanchor_sim.recovery import RecoveryConfig, handover_step, record_recovery
 from taskanchor_train.data import load_demos
 
@@ -28,6 +29,8 @@ def test_recovery_episodes_are_written_as_a_dataset_stage_one_reads(tmp_path):
     data = load_demos(out, ("main", "wrist"), 20, 2, progress=False)
     assert data.num_episodes == summary.written["LiftThreeTimes"]
     assert data.instructions == (policy.metadata.instructions[5],)
+    # the frames after the handover: the expert executed every label
+    assert all(ep.on_plan.all() for ep in LeRobotDataset(out).episodes(progress=False))
     with pytest.raises(FileExistsError):
         record_recovery(policy, ["LiftThreeTimes"], 1, 0, out, progress=False)
 

@@ -1,7 +1,7 @@
 import numpy as np
 
 from taskanchor_train.batches import sample_episode_steps, sample_frames
-from taskanchor_train.data import action_chunks, concatenate, load_demos
+from taskanchor_train.data import action_chunks, chunks_on_plan, concatenate, load_demos
 
 
 def test_action_chunks_repeat_the_last_action_past_the_end():
@@ -10,6 +10,32 @@ def test_action_chunks_repeat_the_last_action_past_the_end():
     assert chunks.shape == (2, 5, 2)
     assert chunks[0, :, 0].tolist() == [0, 1, 2, 3, 4]
     assert chunks[1, :, 0].tolist() == [7, 8, 9, 9, 9]
+
+
+def test_a_chunk_is_on_plan_only_where_the_arm_executed_every_label_in_it():
+    on_plan = np.array([True, True, False, True, True, True, True])
+    assert chunks_on_plan(on_plan, np.array([0, 2, 3, 5]), horizon=3).tolist() == [
+        False,  # frames 0-2 hold the miss at 2
+        False,
+        True,  # 3-5
+        True,  # 5, 6 and then 6 again past the end, as action_chunks cuts it
+    ]
+
+
+def test_misses_load_as_chunks_the_action_loss_skips_and_plain_data_as_all_on_plan(demos, tmp_path):
+    from taskanchor_sim.cli import main as sim
+
+    misses = tmp_path / "misses"
+    command = ["record", "--task", "LiftThreeTimes", "--episodes", "1", "--seed-start", "300"]
+    assert sim([*command, "--misses", "1", "--out", str(misses)]) == 0
+    load = lambda root: load_demos(root, ("main", "wrist"), 20, 2, progress=False)  # noqa: E731
+    data, plain = load(misses), load(demos)
+    assert 0 < data.on_plan.mean() < 1  # a blind lift before each of the three lifts
+    frames = np.arange(data.num_frames)
+    np.testing.assert_array_equal(data.planned(frames), np.flatnonzero(data.on_plan))
+    assert plain.on_plan.all()
+    both = concatenate([plain, data])
+    np.testing.assert_array_equal(both.on_plan, np.concatenate([plain.on_plan, data.on_plan]))
 
 
 def test_demos_load_every_other_frame_with_labels(demos):

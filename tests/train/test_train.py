@@ -140,3 +140,37 @@ def test_a_new_model_takes_the_datas_widths_and_a_pretrained_one_must_match(
         train(demos, Variant.TASKANCHOR, tmp_path / "x", _FEW, pretrained=run.out)
     with pytest.raises(ValueError, match=r"widths \[\(5, 5\), \(7, 5\)\]"):
         train([demos, wide_demos], Variant.TASKANCHOR, tmp_path / "y", stage1, progress=False)
+
+
+def test_a_run_that_replans_every_few_steps_is_served_at_that_stride(demos, tmp_path):
+    from taskanchor.policy import Variant
+    from taskanchor_train import train
+
+    config = dataclasses.replace(_FEW, replan_stride=4)
+    result = train(demos, Variant.TASKANCHOR, tmp_path / "run", config, progress=False)
+    for folder in (result.out, result.out / "stage1"):
+        meta = load_checkpoint(folder).metadata
+        assert (meta.prediction_horizon, meta.execution_horizon, meta.replanning_horizon) == (
+            20,
+            4,
+            4,
+        )
+    written = json.loads((result.out / "config.json").read_text())["execution"]
+    assert written == {"prediction": 20, "execution": 4, "replanning": 4}
+    with pytest.raises(ValueError, match="longer than the model's chunk"):
+        train(
+            demos, Variant.TASKANCHOR, tmp_path / "x", dataclasses.replace(_FEW, replan_stride=22)
+        )
+
+
+def test_chunks_off_plan_train_the_memory_and_never_the_action_head(off_plan_demos, tmp_path):
+    from taskanchor.policy import Variant
+    from taskanchor_train import train
+
+    result = train(off_plan_demos, Variant.TASKANCHOR, tmp_path / "run", _FEW, progress=False)
+    stages = {row["stage"] for row in result.log}
+    assert stages == {"stage1-pose-blanked", "stage1", "stage2-taskanchor"}
+    for row in result.log:
+        assert row["action_loss"] == 0.0, row  # no chunk the arm did not follow is a target
+    stage2 = _rows(result.log, "stage2-taskanchor")
+    assert stage2 and all(row["coord_loss"] > 0 for row in stage2)

@@ -40,6 +40,7 @@ OVERRIDES = (
     ("object_weight", float, "the weight of the objects' regression, a training-only target"),
     ("state_dropout", float, "the share of stage-1 samples with no proprioception, until..."),
     ("pose_steps", int, "...the last stage-1 updates, which always see the pose"),
+    ("replan_stride", int, "control steps between two calls: the policy's executed actions"),
 )
 
 

@@ -24,6 +24,8 @@ class DemoData:
     episode_task: (E,) index into `instructions`
     objects: (N, K) float32, the objects relative to the gripper (a training target); None
         where a dataset does not record them
+    on_plan: (N,) bool, every label of the frame's chunk is what the arm then executed (False
+        where a recording made a miss on purpose: annotation.on_plan); None: all of them
     """
 
     images: np.ndarray
@@ -37,6 +39,7 @@ class DemoData:
     cameras: tuple[str, ...]
     frame_stride: int
     objects: np.ndarray | None = None
+    on_plan: np.ndarray | None = None
 
     @property
     def num_episodes(self) -> int:
@@ -57,6 +60,13 @@ class DemoData:
 
     def instructions_of(self, frames: np.ndarray) -> list[str]:
         return [self.instructions[t] for t in self.episode_task[self.episode_of(frames)]]
+
+    def planned(self, frames: np.ndarray) -> np.ndarray:
+        """The positions in `frames` whose chunks the action loss may learn: a chunk whose labels
+        the arm did not follow (a miss made on purpose) teaches the memory, never the head."""
+        if self.on_plan is None:
+            return np.arange(len(frames))
+        return np.flatnonzero(self.on_plan[frames])
 
     def split(self, val_fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
         """Episode ids for training and validation, stratified by task."""
@@ -92,6 +102,9 @@ def concatenate(parts: Sequence[DemoData]) -> DemoData:
     objects = [p.objects for p in parts]
     if any(o is None for o in objects) or len({o.shape[1] for o in objects}) > 1:
         objects = None  # a target only some datasets record trains on none
+    on_plan = None
+    if any(p.on_plan is not None for p in parts):
+        on_plan = np.concatenate([_on_plan(p) for p in parts])
     return DemoData(
         images=np.concatenate([p.images for p in parts]),
         state=np.concatenate([p.state for p in parts]),
@@ -107,7 +120,21 @@ def concatenate(parts: Sequence[DemoData]) -> DemoData:
         cameras=first.cameras,
         frame_stride=first.frame_stride,
         objects=None if objects is None else np.concatenate(objects),
+        on_plan=on_plan,
     )
+
+
+def _on_plan(part: DemoData) -> np.ndarray:
+    return np.ones(part.num_frames, bool) if part.on_plan is None else part.on_plan
+
+
+def chunks_on_plan(on_plan: np.ndarray, starts: np.ndarray, horizon: int) -> np.ndarray:
+    """Whether every frame of each chunk (as `action_chunks` cuts it) was on plan.
+
+    on_plan: (T,) bool   starts: (n,)  ->  (n,) bool
+    """
+    index = np.minimum(starts[:, None] + np.arange(horizon)[None], len(on_plan) - 1)
+    return on_plan[index].all(axis=1)
 
 
 def action_chunks(actions: np.ndarray, starts: np.ndarray, horizon: int) -> np.ndarray:
@@ -141,6 +168,7 @@ def load_demos(
         "milestone": [],
         "coordinate": [],
         "objects": [],
+        "on_plan": [],
     }
     offsets, tasks, instructions = [0], [], list(dataset.tasks)
     for episode in dataset.episodes(progress=progress):
@@ -155,6 +183,8 @@ def load_demos(
         parts["coordinate"].append(episode.coordinate[keep].astype(np.float32))
         if episode.objects is not None:
             parts["objects"].append(episode.objects[keep])
+        if episode.on_plan is not None:
+            parts["on_plan"].append(chunks_on_plan(episode.on_plan, keep, horizon))
         offsets.append(end)
         tasks.append(instructions.index(episode.task))
     return DemoData(
@@ -168,5 +198,11 @@ def load_demos(
         instructions=tuple(instructions),
         cameras=tuple(cameras),
         frame_stride=frame_stride,
-        objects=np.concatenate(parts["objects"]) if len(parts["objects"]) == len(tasks) else None,
+        objects=_all_or_none(parts["objects"], len(tasks)),
+        on_plan=_all_or_none(parts["on_plan"], len(tasks)),
     )
+
+
+def _all_or_none(parts: list[np.ndarray], episodes: int) -> np.ndarray | None:
+    """An optional feature's frames, where every episode has it."""
+    return np.concatenate(parts) if len(parts) == episodes else None

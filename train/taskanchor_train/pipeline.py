@@ -39,6 +39,7 @@ from taskanchor.policy import (
     save_checkpoint,
     small_adapter_config,
 )
+from taskanchor.policy.interface import EXECUTION
 from taskanchor.policy.plugin import plugin_policy
 from taskanchor_train.batches import sample_episode_steps, sample_frames
 from taskanchor_train.config import TrainConfig
@@ -161,6 +162,11 @@ def _train_stages(
     source = pretrained or (out / STAGE1_DIR if run.skips(STAGE1_POSED) else None)
     reference = load_checkpoint(source) if source else None
     backbone_config = reference.backbone.config if reference else (backbone or BackboneConfig())
+    if config.replan_stride > backbone_config.horizon:
+        raise ValueError(
+            f"replan_stride {config.replan_stride} is longer than the model's chunk of "
+            f"{backbone_config.horizon} actions"
+        )
     data = concatenate([_load(root, backbone_config, config, progress) for root in data_dirs])
     if reference is not None:
         _require_widths(
@@ -189,7 +195,7 @@ def _train_stages(
     wall["encode_features"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    policy = _stage2_policy(reference, variant, data)
+    policy = _stage2_policy(reference, variant, data, config.replan_stride)
     _stage2(policy, data, features, train_ids, val_ids, config, run, progress)
     wall["stage2"] = time.perf_counter() - t
     wall["total"] = sum(wall.values())
@@ -219,6 +225,11 @@ def train_adapter(
     config = config or TrainConfig()
     if config.object_weight > 0:
         raise ValueError("object_weight trains the small VLA's fusion; a lab's own VLA is frozen")
+    if config.replan_stride != EXECUTION["replanning"]:
+        raise ValueError(
+            f"a lab's own VLA is served at the interface's {EXECUTION['replanning']} steps a call; "
+            f"replan_stride {config.replan_stride} would train its memory at another"
+        )
     out = Path(out)
     data_dirs = [Path(data_dir)] if isinstance(data_dir, str | Path) else list(data_dir)
     torch.manual_seed(config.seed)
@@ -326,6 +337,7 @@ def _stage1(
         instructions=data.instructions,
         trained=True,
         description="stage 1: the reactive VLA trained on every task's demonstrations",
+        replanning=config.replan_stride,
     )
     if start is None:
         policy.normalizer.fit(torch.from_numpy(data.state), torch.from_numpy(data.chunks))
@@ -345,7 +357,19 @@ def _stage1(
         context, mask = backbone.context(X, batches.prompts(frames, False), state)
         head = backbone.action_head
         condition = head.condition(X)
-        action_loss = head.loss(chunk, context, mask, generator, config.flow_samples, condition)
+        rows = torch.from_numpy(data.planned(frames))
+        action_loss = (
+            head.loss(
+                chunk[rows],
+                context[rows],
+                mask[rows],
+                generator,
+                config.flow_samples,
+                None if condition is None else condition[rows],
+            )
+            if len(rows)
+            else X.new_zeros(())
+        )
         recon_loss = reconstruction_loss(decoder, X, images)
         losses = {"action_loss": action_loss, "recon_loss": recon_loss}
         loss = action_loss + config.recon_weight * recon_loss
@@ -378,7 +402,9 @@ def _stage1(
 # ---- stage 2 --------------------------------------------------------------------------------
 
 
-def _stage2_policy(reference: VLAPolicy, variant: Variant, data: DemoData) -> VLAPolicy:
+def _stage2_policy(
+    reference: VLAPolicy, variant: Variant, data: DemoData, replanning: int
+) -> VLAPolicy:
     backbone_config = reference.backbone.config
     adapter_config = small_adapter_config(backbone_config) if variant.uses_adapter else None
     policy = build_policy(
@@ -388,6 +414,7 @@ def _stage2_policy(reference: VLAPolicy, variant: Variant, data: DemoData) -> VL
         instructions=data.instructions,
         trained=True,
         description=f"{variant.value}: stage 2 on frozen visual features of the stage-1 VLA",
+        replanning=replanning,
     )
     policy.backbone.load_state_dict(reference.backbone.state_dict())
     policy.normalizer.load_state_dict(reference.normalizer.state_dict())
@@ -429,6 +456,8 @@ def _stage2(
         """The flow loss of the twins' chunks from the samples' own inputs, under the twins'
         coordinates; 0 for a batch with no twin."""
         rows = np.flatnonzero(twins[samples] >= 0)
+        rows = rows[data.planned(samples[rows])]  # both frames on plan: a miss is no twin
+        rows = rows[data.planned(twins[samples[rows]])]
         if not len(rows):
             return X.new_zeros(())
         own, twin = samples[rows], twins[samples[rows]]
@@ -443,6 +472,11 @@ def _stage2(
     ) -> dict[str, torch.Tensor]:
         """The flow loss, and the objects' loss from the same fusion pass where it is on (a lab's
         own VLA offers the action loss alone: backbone/interface.py)."""
+        kept = data.planned(frames)  # off-plan chunks: no action loss
+        X, prompts, frames = X[kept], [prompts[i] for i in kept], frames[kept]
+        if not len(frames):
+            names = ["action_loss"] + ([] if probe is None else ["object_loss"])
+            return {name: X.new_zeros(()) for name in names}
         state, chunk = batches.targets(frames)
         if probe is None:
             return {"action_loss": backbone.action_loss(X, prompts, state, chunk, g, k)}
@@ -568,9 +602,10 @@ def _load(root: Path, backbone: BackboneConfig, config: TrainConfig, progress: b
 def _validation_frames(data: DemoData, val_ids: np.ndarray, config: TrainConfig) -> np.ndarray:
     if not len(val_ids):
         return np.zeros(0, np.int64)
-    return sample_frames(
+    frames = sample_frames(
         np.random.default_rng(12345), data, val_ids, min(256, 4 * config.batch_size)
     )
+    return frames[data.planned(frames)]
 
 
 def _phases(config: TrainConfig, variant: Variant, pretrained: Path | None) -> list[str]:

@@ -2,7 +2,8 @@
 
 `default` trained the shipped default policy; `reactive`, `coord-only` and `visual-only` are
 the suite's baseline and ablations, each a stage 2 from the default's stage 1 with the same
-budget; `quick` is a smoke run of the whole pipeline. `make default-policy` and `make suite`
+budget; `one-task` is the one-task gate's pilot (`make gate`); `quick` is a smoke run of the
+whole pipeline. `make default-policy` and `make suite`
 call them by name, and a checkpoint's training record keeps the recipe's name and values.
 """
 
@@ -91,6 +92,14 @@ RECIPES: dict[str, Recipe] = {
             f"the visual-residual-only ablation: {_SUITE}",
             Variant.VISUAL_ONLY,
             TrainConfig(twin_weight=0.0),
+            visual_skip=True,
+        ),
+        Recipe(
+            "one-task",
+            "the one-task gate's pilot (make gate, docs/experiments.md): the default's "
+            "architecture and stages in 30 minutes on a 2-core CPU, a call every 4 control steps",
+            Variant.TASKANCHOR,
+            TrainConfig(stage1_steps=1800, pose_steps=500, stage2_steps=700, replan_stride=4),
             visual_skip=True,
         ),
         Recipe(

@@ -55,7 +55,12 @@ def build_policy(
     description: str,
     model_name: str = "taskanchor-small",
     memory_path: str = "serving",
+    replanning: int = EXECUTION["replanning"],
 ) -> VLAPolicy:
+    """`replanning`: control steps between two calls, all of them executed from each chunk (the
+    memory keeps a frame per call, so a policy runs at the stride it was trained for)."""
+    if replanning < 1:
+        raise CheckpointError(f"replanning every {replanning} steps: must be >= 1")
     adapter = TaskAnchorAdapter(adapter_config) if variant.uses_adapter and adapter_config else None
     size = backbone_config.image_size
     metadata = PolicyMetadata(
@@ -67,8 +72,8 @@ def build_policy(
         action_dim=backbone_config.action_dim,
         state_dim=backbone_config.state_dim,
         prediction_horizon=backbone_config.horizon,
-        execution_horizon=EXECUTION["execution"],
-        replanning_horizon=EXECUTION["replanning"],
+        execution_horizon=replanning,
+        replanning_horizon=replanning,
         cameras=tuple(CameraSpec(name, size, size) for name in backbone_config.cameras),
         instructions=tuple(instructions),
     )
@@ -97,7 +102,11 @@ def save_checkpoint(
         "backbone": None if factory else policy.backbone.config.to_dict(),
         "policy": factory,
         "adapter": None if policy.adapter is None else policy.adapter.config.to_dict(),
-        "execution": EXECUTION,
+        "execution": {
+            "prediction": meta.prediction_horizon,
+            "execution": meta.execution_horizon,
+            "replanning": meta.replanning_horizon,
+        },
         "training": training or {},
     }
     (directory / CONFIG_FILE).write_text(json.dumps(config, indent=2) + "\n")
@@ -142,6 +151,11 @@ def _policy_of(config: dict[str, Any], memory_path: str) -> VLAPolicy:
         instructions = tuple(config["instructions"])
         return plugin_policy(config["policy"], memory_path, trained=True, instructions=instructions)
     adapter = None if config["adapter"] is None else AdapterConfig.from_dict(config["adapter"])
+    execution = config.get("execution", EXECUTION)
+    if execution["execution"] != execution["replanning"]:
+        raise CheckpointError(
+            f"execution {execution}: every chunk's executed prefix must end at the next call"
+        )
     return build_policy(
         Variant(config["variant"]),
         BackboneConfig.from_dict(config["backbone"]),
@@ -151,6 +165,7 @@ def _policy_of(config: dict[str, Any], memory_path: str) -> VLAPolicy:
         description=config["description"],
         model_name=config["model_name"],
         memory_path=memory_path,
+        replanning=execution["replanning"],
     )
 
 

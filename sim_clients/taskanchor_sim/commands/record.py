@@ -5,6 +5,11 @@ relative to the gripper (`annotation.objects`, a training target only). Episodes
 fails are left out (and counted), so the dataset holds demonstrations of success only; seeds
 are taken in order from `--seed-start`, so the same command writes the same dataset.
 
+With `--misses P` (LiftThreeTimes) the arm leads that share of the lifts with a blind lift (it
+descends beside the block, closes on nothing, rises, opens and goes home, then lifts for real)
+while the clean expert labels every frame; `annotation.on_plan` marks the frames whose label
+the arm did not follow (every frame of every recording carries it, True without misses).
+
 Cameras are stored as lossless PNG frames inside data/*.parquet, or with `--video` as H.264
 mp4 files under videos/ (LeRobot's video-backed layout: far smaller, lossy by a few intensity
 levels, see `taskanchor_data.VideoSettings`).
@@ -23,6 +28,7 @@ from tqdm import tqdm
 
 from taskanchor_data import DatasetWriter, StorageSettings
 from taskanchor_sim.env import CONTROL_HZ, OBJECT_NAMES, PROPRIOCEPTION, ROBOT_TYPE
+from taskanchor_sim.experts import MISS_TASKS
 from taskanchor_sim.rollout import run_expert_episode
 from taskanchor_sim.tasks import TASKS
 
@@ -50,6 +56,16 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         ),
     )
     parser.add_argument(
+        "--misses",
+        type=_share,
+        default=0.0,
+        help=(
+            f"the share of lifts led by a blind lift ({', '.join(MISS_TASKS)} only; not with "
+            "--action-noise): the clean expert labels every frame and the frames off its plan "
+            "are marked (annotation.on_plan)"
+        ),
+    )
+    parser.add_argument(
         "--proprioception",
         choices=sorted(PROPRIOCEPTION),
         default="pose",
@@ -68,13 +84,24 @@ def run(args: argparse.Namespace) -> int:
     unknown = [n for n in names if n not in TASKS]
     if unknown:
         raise SystemExit(f"unknown task {unknown[0]!r}; choose from: all, {', '.join(TASKS)}")
+    if args.misses > 0:
+        without = [n for n in names if n not in MISS_TASKS]
+        if without:
+            raise SystemExit(
+                f"taskanchor-sim record: --misses is an option of {', '.join(MISS_TASKS)}; "
+                f"the {without[0]} expert makes no misses"
+            )
+        if args.action_noise > 0:
+            raise SystemExit(
+                "taskanchor-sim record: --misses and --action-noise do not combine; choose one"
+            )
     if args.video and args.image_size % 2:
         raise SystemExit(
             f"taskanchor-sim record: --video needs an even --image-size (H.264 in yuv420p), "
             f"got {args.image_size}"
         )
     jobs = [
-        (name, seed, args.image_size, args.action_noise, args.proprioception)
+        (name, seed, args.image_size, args.action_noise, args.proprioception, args.misses)
         for name in names
         for seed in range(args.seed_start, args.seed_start + args.episodes)
     ]
@@ -86,6 +113,7 @@ def run(args: argparse.Namespace) -> int:
             robot_type=ROBOT_TYPE,
             state_names=PROPRIOCEPTION[args.proprioception],
             object_names=OBJECT_NAMES,
+            on_plan=True,
             overwrite=args.overwrite,
             storage=StorageSettings(camera_dtype="video" if args.video else "image"),
         )
@@ -114,10 +142,17 @@ def _rollouts(jobs: list[tuple], workers: int) -> Iterator[tuple[str, list[dict[
         yield from pool.imap(_rollout, jobs, chunksize=4)
 
 
-def _rollout(job: tuple[str, int, int, float, str]) -> tuple[str, list[dict[str, Any]], bool]:
-    name, seed, image_size, noise, proprioception = job
+def _rollout(
+    job: tuple[str, int, int, float, str, float],
+) -> tuple[str, list[dict[str, Any]], bool]:
+    name, seed, image_size, noise, proprioception, misses = job
     episode = run_expert_episode(
-        name, seed, image_size=image_size, action_noise=noise, proprioception=proprioception
+        name,
+        seed,
+        image_size=image_size,
+        action_noise=noise,
+        proprioception=proprioception,
+        misses=misses,
     )
     success = episode.result.success
     frames = [frame | {"success": success} for frame in episode.frames]  # an episode-level flag
@@ -128,4 +163,11 @@ def _positive(text: str) -> int:
     value = int(text)
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def _share(text: str) -> float:
+    value = float(text)
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"must lie in [0, 1], got {value}")
     return value

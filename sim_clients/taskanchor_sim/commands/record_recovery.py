@@ -42,7 +42,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         "--from-start",
         action="store_true",
         help="write every frame, the policy's steps labelled with the expert's actions and the "
-        "true progress (DAgger); the memory's training needs episodes whole from their start",
+        "true progress and marked off plan (they train the memory, not the action head); the "
+        "memory's training needs episodes whole from their start",
     )
     parser.add_argument("--threads", type=int, help="torch threads (default: torch's choice)")
     parser.set_defaults(func=run)

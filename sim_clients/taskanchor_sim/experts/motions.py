@@ -5,16 +5,19 @@ from __future__ import annotations
 from taskanchor_sim import props
 from taskanchor_sim.env import TaskEnv
 from taskanchor_sim.experts import targets as tg
-from taskanchor_sim.experts.program import CLOSED, OPEN, Condition, ProgramBuilder
+from taskanchor_sim.experts.program import CLOSED, OPEN, SPEED, Condition, ProgramBuilder
 
 
-def pick_up(b: ProgramBuilder, body: str, carry_z: float = tg.CARRY_Z) -> ProgramBuilder:
+def pick_up(
+    b: ProgramBuilder, body: str, carry_z: float = tg.CARRY_Z, lift_speed: float = SPEED
+) -> ProgramBuilder:
     """Approach `body` from above, close on it, lift it straight up to `carry_z`."""
     return b.pick(
         body,
         approach=tg.at_object(body, z=tg.APPROACH_Z),
         at=tg.at_object(body),
         lift=tg.lift_to(carry_z),
+        lift_speed=lift_speed,
     )
 
 

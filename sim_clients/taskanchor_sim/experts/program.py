@@ -47,6 +47,7 @@ class Move:
     carrying: str | None = None
     restart: int = 0
     until: Condition | None = None
+    speed: float = SPEED  # metres per control step
     commanded_arrival: bool = field(default=False, repr=False)
 
 
@@ -100,17 +101,22 @@ class ProgramBuilder:
         grip: float,
         carrying: str | None = None,
         until: Condition | None = None,
+        speed: float = SPEED,
     ) -> ProgramBuilder:
-        self.segments.append(Move(to, grip, carrying, restart=self._pick_start, until=until))
+        self.segments.append(
+            Move(to, grip, carrying, restart=self._pick_start, until=until, speed=speed)
+        )
         return self
 
-    def pick(self, body: str, approach: PoseFn, at: PoseFn, lift: PoseFn) -> ProgramBuilder:
+    def pick(
+        self, body: str, approach: PoseFn, at: PoseFn, lift: PoseFn, lift_speed: float = SPEED
+    ) -> ProgramBuilder:
         """Move above `body`, descend, close on it and lift it to `lift(env)`."""
         self._pick_start = len(self.segments)
         self.move(approach, OPEN)
         self.move(at, OPEN)
         self.segments.append(Grasp(body, restart=self._pick_start))
-        self.move(lift, CLOSED, carrying=body)
+        self.move(lift, CLOSED, carrying=body, speed=lift_speed)
         return self
 
     def carry(self, body: str, to: PoseFn) -> ProgramBuilder:
@@ -191,7 +197,7 @@ class ScriptedExpert:
         segment = self._current()
         if isinstance(segment, Move):
             target = np.asarray(segment.to(self.env), dtype=float)
-            pose, arrived = step_towards(self.env.gripper.pose, target)
+            pose, arrived = step_towards(self.env.gripper.pose, target, segment.speed)
             segment.commanded_arrival = segment.commanded_arrival or arrived
             self._grip = segment.grip
             if arrived:
@@ -264,13 +270,15 @@ def _reached(pose: np.ndarray, target: np.ndarray) -> bool:
     )
 
 
-def step_towards(pose: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, bool]:
+def step_towards(
+    pose: np.ndarray, target: np.ndarray, speed: float = SPEED
+) -> tuple[np.ndarray, bool]:
     """One constant-speed step along the straight line to `target`; True if it lands on it."""
     delta = target - pose
     distance = float(np.linalg.norm(delta[:3]))
     turn = abs(float(delta[3]))
     fraction = min(
-        SPEED / distance if distance > 0 else np.inf,
+        speed / distance if distance > 0 else np.inf,
         TURN_RATE / turn if turn > 0 else np.inf,
     )
     if fraction >= 1.0:
