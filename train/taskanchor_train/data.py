@@ -25,7 +25,8 @@ class DemoData:
     objects: (N, K) float32, the objects relative to the gripper (a training target); None
         where a dataset does not record them
     on_plan: (N,) bool, every label of the frame's chunk is what the arm then executed (False
-        where a recording made a miss on purpose: annotation.on_plan); None: all of them
+        where the arm went its own way: a miss made on purpose, a policy's step;
+        annotation.on_plan); None: all of them
     """
 
     images: np.ndarray
@@ -63,7 +64,7 @@ class DemoData:
 
     def planned(self, frames: np.ndarray) -> np.ndarray:
         """The positions in `frames` whose chunks the action loss may learn: a chunk whose labels
-        the arm did not follow (a miss made on purpose) teaches the memory, never the head."""
+        the arm did not follow teaches the memory, never the head."""
         if self.on_plan is None:
             return np.arange(len(frames))
         return np.flatnonzero(self.on_plan[frames])
