@@ -134,8 +134,7 @@ def chunks_on_plan(on_plan: np.ndarray, starts: np.ndarray, horizon: int) -> np.
 
     on_plan: (T,) bool   starts: (n,)  ->  (n,) bool
     """
-    index = np.minimum(starts[:, None] + np.arange(horizon)[None], len(on_plan) - 1)
-    return on_plan[index].all(axis=1)
+    return action_chunks(on_plan[:, None], starts, horizon)[..., 0].all(axis=1)
 
 
 def action_chunks(actions: np.ndarray, starts: np.ndarray, horizon: int) -> np.ndarray:
