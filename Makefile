@@ -76,25 +76,36 @@ default-policy: $(DEV_STAMP)
 
 # The one-task gate's pilot (docs/experiments.md): LiftThreeTimes' clean, DART-noised and
 # blind-lift demonstrations; stage 1 on the first two, stage 2 on the clean and the blind-lift
-# ones; then 50 held-out seeds (the selection range is 30000-30049, the suite's 10000-10049).
+# ones; then the milestone counter (docs/method.md section 2), fitted on those and on the
+# policy's own episodes: first under the true coordinate, then (one DAgger round) under a first
+# counter's count; then 50 held-out seeds (the selection range is 30000-30049, the suite's
+# 10000-10049; the policy's own episodes take 20000-21149).
 GATE ?= runs/gate
 GATE_SEEDS ?= 40000
 GATE_RECORD = $(BIN)/taskanchor-sim record --task LiftThreeTimes --episodes 150 \
-	--proprioception pose+motion --workers 2
+	--proprioception pose+motion
+GATE_COUNTER = $(BIN)/taskanchor-train --recipe one-task --counter-from $(GATE)/taskanchor \
+	--data $(GATE)/demos --data $(GATE)/misses --data $(GATE)/truth --threads 2
 
 .PHONY: gate-demos gate
 
 gate-demos: $(DEV_STAMP)
-	$(GATE_RECORD) --seed-start 0 --out $(GATE)/demos
-	$(GATE_RECORD) --seed-start 150 --action-noise 0.01 --out $(GATE)/dart
-	$(GATE_RECORD) --seed-start 300 --misses 0.5 --out $(GATE)/misses
+	$(GATE_RECORD) --workers 2 --seed-start 0 --out $(GATE)/demos
+	$(GATE_RECORD) --workers 2 --seed-start 150 --action-noise 0.01 --out $(GATE)/dart
+	$(GATE_RECORD) --workers 2 --seed-start 300 --misses 0.5 --out $(GATE)/misses
 
 gate: $(DEV_STAMP)
 	$(BIN)/taskanchor-train --recipe one-task --data $(GATE)/demos --data $(GATE)/dart \
 		--stage2-steps 0 --out $(GATE)/base --threads 2
 	$(BIN)/taskanchor-train --recipe one-task --data $(GATE)/demos --data $(GATE)/misses \
 		--pretrained $(GATE)/base/stage1 --out $(GATE)/taskanchor --threads 2
-	$(BIN)/taskanchor-sim eval --checkpoint $(GATE)/taskanchor --task LiftThreeTimes \
+	$(GATE_RECORD) --driver policy --checkpoint $(GATE)/taskanchor --coordinate truth \
+		--seed-start 20000 --threads 2 --out $(GATE)/truth
+	$(GATE_COUNTER) --out $(GATE)/counted-first
+	$(GATE_RECORD) --driver policy --checkpoint $(GATE)/counted-first \
+		--seed-start 21000 --threads 2 --out $(GATE)/dagger
+	$(GATE_COUNTER) --data $(GATE)/dagger --out $(GATE)/counted
+	$(BIN)/taskanchor-sim eval --checkpoint $(GATE)/counted --task LiftThreeTimes \
 		--episodes 50 --seed-start $(GATE_SEEDS) --threads 2 --out $(GATE)/eval
 
 # The baseline and the ablations by their recipes, each a stage 2 from the default's stage 1, then

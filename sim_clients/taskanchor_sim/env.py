@@ -242,6 +242,11 @@ class TaskEnv(gym.Env):
         """Index of the stage being tested (= number of completed stages)."""
         return self._tracker.completed
 
+    @property
+    def milestone(self) -> int:
+        """The current state's milestone m (`info["milestone"]`): p* = m / task.num_milestones."""
+        return self._tracker.milestone
+
     def model_grasp(self, body: str) -> gripper.Grasp:
         return self._graspables[body]
 

@@ -23,9 +23,14 @@ STATE_DIM = 5
 
 
 def save_tiny_checkpoint(
-    directory: Path, state_dim: int = STATE_DIM, image_size: int = CAMERA, horizon: int = 4
+    directory: Path,
+    state_dim: int = STATE_DIM,
+    image_size: int = CAMERA,
+    horizon: int = 4,
+    replanning: int = 10,
 ) -> Path:
-    """`horizon`: the chunk's length (a robot loop executes 10 steps of a chunk: 20 for one)."""
+    """`horizon`: the chunk's length; `replanning`: the steps of a chunk executed before the next
+    call (a robot loop executes 10 by default: a chunk of 20 for one)."""
     torch.manual_seed(0)
     backbone = BackboneConfig(
         cameras=CAMERAS,
@@ -45,7 +50,12 @@ def save_tiny_checkpoint(
         d_b=16, layout=backbone.layout, width=16, depth=1, heads=2, history_grid=1, max_views=2
     )
     policy = build_policy(
-        Variant.TASKANCHOR, backbone, adapter, trained=False, description="tiny test checkpoint"
+        Variant.TASKANCHOR,
+        backbone,
+        adapter,
+        trained=False,
+        description="tiny test checkpoint",
+        replanning=replanning,
     )
     save_checkpoint(policy, directory)
     return directory

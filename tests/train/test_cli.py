@@ -16,7 +16,15 @@ from taskanchor_train.config import RETIRED_PARAMETERS, RETIRED_SWITCHES
 from taskanchor_train.recipes import RECIPES
 
 # Options added after the shipped policy was trained, each off in the default recipe, as it was.
-NEWER_SWITCHES = {"object_weight": 0.0}
+NEWER_SWITCHES = {"object_weight": 0.0, "counter_steps": 0}
+# ...and the parameters of those switches, which matter only when a switch is on
+NEWER_PARAMETERS = (
+    "counter_calls",
+    "counter_hidden",
+    "counter_batch",
+    "counter_lr",
+    "counter_weight_decay",
+)
 
 
 def _dry_run(*flags: str) -> dict:
@@ -45,6 +53,8 @@ def test_the_default_recipe_prints_exactly_the_values_that_trained_the_shipped_p
         recorded.pop(parameter)
     for switch, off in NEWER_SWITCHES.items():
         assert switch not in recorded and printed["config"].pop(switch) == off, switch
+    for parameter in NEWER_PARAMETERS:
+        assert parameter not in recorded and printed["config"].pop(parameter) is not None
     assert printed["config"] == recorded
     assert printed["overrides"] == {} == training["overrides"]
 

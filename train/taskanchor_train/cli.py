@@ -4,8 +4,11 @@
     taskanchor-train --recipe default --data data/demos --pretrained runs/base/stage1 --out runs/ta
     taskanchor-train --recipe default --dry-run        # the recipe's values, nothing trained
     taskanchor-train --recipe default --data data/demos --out runs/ta --resume runs/ta
+    taskanchor-train --recipe one-task --counter-from runs/ta --data runs/rollouts --out runs/c
 
-The last continues the interrupted run in runs/ta (resume.py): the same command plus --resume.
+The fourth continues the interrupted run in runs/ta (resume.py): the same command plus --resume.
+The last fits a milestone counter onto the trained runs/ta (counter.py; a minute or two, not
+resumable: run it again).
 
 Exit status: 0 done, or the run to resume had finished (it says so); 2 bad arguments, data it
 cannot train on (widths that differ, say) or a run that cannot be resumed (one line on stderr
@@ -41,6 +44,7 @@ OVERRIDES = (
     ("state_dropout", float, "the share of stage-1 samples with no proprioception, until..."),
     ("pose_steps", int, "...the last stage-1 updates, which always see the pose"),
     ("replan_stride", int, "control steps between two calls: the policy's executed actions"),
+    ("counter_steps", int, "the milestone counter's updates (with --counter-from)"),
 )
 
 
@@ -64,6 +68,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--pretrained",
         type=Path,
         help="a stage-1 checkpoint (OUT/stage1 of an earlier run) to start stage 2 from",
+    )
+    parser.add_argument(
+        "--counter-from",
+        type=Path,
+        metavar="RUN",
+        help="fit a milestone counter onto the trained TaskAnchor checkpoint RUN with --data's "
+        "true milestones, and write the counted policy to --out (docs/method.md section 2)",
     )
     parser.add_argument(
         "--variant", choices=[v.value for v in Variant], help="override the recipe's variant"
@@ -125,6 +136,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error("--save-every must be >= 1")
     if not args.data or args.out is None:
         parser.error("--data and --out are required unless --dry-run")
+    if args.counter_from:
+        if args.pretrained or args.resume or args.policy:
+            parser.error("--counter-from fits a counter alone: no --pretrained, --resume, --policy")
+        try:
+            return _fit_counter(args, chosen, record)
+        except (CheckpointError, ValueError) as error:
+            parser.error(str(error))
     if args.pretrained and chosen.config.stage2_steps == 0:
         parser.error("--pretrained skips stage 1 and --stage2-steps is 0: nothing to train")
     if args.policy and (args.pretrained or chosen.variant is not Variant.TASKANCHOR):
@@ -140,6 +158,25 @@ def main(argv: Sequence[str] | None = None) -> int:
         again = argv if args.resume else [*argv, "--resume", str(args.out)]
         print(f"{PROG}: {stop}. Resume with: {shlex.join([PROG, *again])}", file=sys.stderr)
         return 128 + stop.signum
+
+
+def _fit_counter(args: argparse.Namespace, chosen: Recipe, record: dict) -> int:
+    import torch
+
+    from taskanchor_train.counter import fit_counter
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    result = fit_counter(
+        args.counter_from,
+        args.data,
+        args.out,
+        chosen.config,
+        progress=not args.no_progress,
+        record=record,
+    )
+    print(json.dumps({"out": str(result.out), **result.summary}, indent=2))
+    return 0
 
 
 def _train(args: argparse.Namespace, chosen: Recipe, record: dict) -> int:

@@ -36,6 +36,12 @@ class TrainConfig:
     frame_stride: int = 2  # keep every n-th demonstration frame as a training sample
     replan_stride: int = 10  # control steps between replanning calls = between memory frames
     val_fraction: float = 0.05  # episodes held out for the periodic validation loss
+    counter_steps: int = 0  # the milestone counter's fit after stage 2 (counter.py); 0: none
+    counter_calls: int = 3  # consecutive calls a counter window holds
+    counter_hidden: int = 256
+    counter_batch: int = 512
+    counter_lr: float = 1e-3
+    counter_weight_decay: float = 0.1
     log_every: int = 50
     seed: int = 0
 
@@ -56,6 +62,9 @@ class TrainConfig:
             "replan_stride must be a multiple of frame_stride",
         )
         _require(0.0 <= self.val_fraction < 0.5, "val_fraction must be in [0, 0.5)")
+        _require(self.counter_steps >= 0, "counter_steps must be >= 0")
+        _require(self.counter_calls >= 2, "a counter window holds at least two calls")
+        _require(min(self.counter_hidden, self.counter_batch) >= 1, "counter sizes must be >= 1")
         _require(
             min(self.lambda_coord, self.recon_weight, self.twin_weight, self.object_weight) >= 0,
             "loss weights must be >= 0",

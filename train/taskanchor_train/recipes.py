@@ -97,9 +97,16 @@ RECIPES: dict[str, Recipe] = {
         Recipe(
             "one-task",
             "the one-task gate's pilot (make gate, docs/experiments.md): the default's "
-            "architecture and stages in 30 minutes on a 2-core CPU, a call every 4 control steps",
+            "architecture and stages in 30 minutes on a 2-core CPU, a call every 4 control "
+            "steps, then a milestone counter (--counter-from)",
             Variant.TASKANCHOR,
-            TrainConfig(stage1_steps=1800, pose_steps=500, stage2_steps=700, replan_stride=4),
+            TrainConfig(
+                stage1_steps=1800,
+                pose_steps=500,
+                stage2_steps=700,
+                replan_stride=4,
+                counter_steps=2000,
+            ),
             visual_skip=True,
         ),
         Recipe(

@@ -1,8 +1,22 @@
 """The TaskAnchor adapter (docs/method.md section 2): CA-TTT blocks, memory, coordinate head,
 prompt."""
 
-from taskanchor.adapter.config import PRESETS, AdapterConfig, VisualLayout, preset, small
-from taskanchor.adapter.memory import HistoryBatch, MemoryBank, RunningSums, SumsBatch
+from taskanchor.adapter.config import (
+    PRESETS,
+    AdapterConfig,
+    CounterConfig,
+    VisualLayout,
+    preset,
+    small,
+)
+from taskanchor.adapter.counter import MilestoneCounter
+from taskanchor.adapter.memory import (
+    CounterState,
+    HistoryBatch,
+    MemoryBank,
+    RunningSums,
+    SumsBatch,
+)
 from taskanchor.adapter.model import AdapterOutput, Memory, TaskAnchorAdapter
 from taskanchor.adapter.params import parameter_table
 from taskanchor.adapter.prompt import Prompt, build_prompt, format_coordinate, parse_prompt
@@ -11,9 +25,12 @@ __all__ = [
     "PRESETS",
     "AdapterConfig",
     "AdapterOutput",
+    "CounterConfig",
+    "CounterState",
     "HistoryBatch",
     "Memory",
     "MemoryBank",
+    "MilestoneCounter",
     "Prompt",
     "RunningSums",
     "SumsBatch",

@@ -46,6 +46,24 @@ class VisualLayout:
 
 
 @dataclass(frozen=True)
+class CounterConfig:
+    """The milestone counter (docs/method.md section 2, its last part): an MLP on `calls`
+    consecutive calls' frames, every view's grid compressed by Phi, that fires where a milestone
+    was reached; the coordinate is the count over M."""
+
+    milestones: int  # M of the task it was fitted on: p_t = min(c_t, M - 1) / M
+    calls: int = 3  # the frames of calls i-2, i-1 and i: one call shows whether the block was up
+    hidden: int = 256
+    dropout: float = 0.2
+
+    def __post_init__(self) -> None:
+        _require(self.milestones >= 2, "a counter needs M >= 2 milestones")
+        _require(self.calls >= 2, "a counter reads at least two calls")
+        _require(self.hidden >= 1, "hidden must be >= 1")
+        _require(0.0 <= self.dropout < 1.0, "dropout must be in [0, 1)")
+
+
+@dataclass(frozen=True)
 class AdapterConfig:
     """Hyper-parameters of the TaskAnchor adapter (defaults: the paper's, docs/method.md sec. 2)."""
 
@@ -62,6 +80,7 @@ class AdapterConfig:
     eta_init: float = 1.0  # initial inner-loop step size eta (learned, shared by all blocks)
     rope_base: float = 10_000.0  # RoPE frequency base over the memory frames' absolute index
     residual_views: tuple[int, ...] | None = None  # views that receive dX (None: all views)
+    counter: CounterConfig | None = None  # p_t from counted milestones, not the head (counter.py)
 
     def __post_init__(self) -> None:
         _require(self.d_b >= 1, "d_b must be >= 1")
@@ -88,6 +107,13 @@ class AdapterConfig:
     def tokens_per_frame(self) -> int:
         return self.history_grid * self.history_grid
 
+    @property
+    def logged_tokens(self) -> int:
+        """Tokens of the frame a step logs: the main view's Phi(X_t), or every view's with a
+        counter (which reads them all; the memory keeps the main view's)."""
+        views = self.layout.num_views if self.counter else 1
+        return views * self.tokens_per_frame
+
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 
@@ -97,6 +123,8 @@ class AdapterConfig:
         fields["layout"] = VisualLayout(**fields["layout"])
         if fields.get("residual_views") is not None:
             fields["residual_views"] = tuple(fields["residual_views"])
+        if fields.get("counter") is not None:
+            fields["counter"] = CounterConfig(**fields["counter"])
         return cls(**fields)
 
 

@@ -7,15 +7,19 @@
   gradient terms, and the token count N. Each new frame adds its terms once; the size is
   constant (depth x 2 x heads x d x d numbers) whatever the episode length.
 
+With a milestone counter (counter.py) each memory also carries a `CounterState`: the count c_t
+and the last calls' frames it reads next.
+
 Both are immutable values: appending returns a new memory, so a failed or repeated step can
 never corrupt the one a session holds. Only visual features are stored, never images.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import torch
 import torch.nn.functional as F
@@ -43,23 +47,62 @@ def compress_grid(grid_tokens: torch.Tensor, grid: int, history_grid: int) -> to
 
 
 @dataclass(frozen=True)
+class CounterState:
+    """The milestone counter's part of a memory: the count c_t and the logged frames of the last
+    calls - 1 calls, each (V * S, d_b), oldest first."""
+
+    count: int = 0
+    recent: tuple[torch.Tensor, ...] = ()
+
+    def window(self, frame: torch.Tensor, calls: int) -> torch.Tensor | None:
+        """(calls, V * S, d_b): the recent frames, the oldest repeated where there are fewer
+        than calls - 1 of them, then `frame`; None at an episode's first call."""
+        if not self.recent:
+            return None
+        previous = list(self.recent[-(calls - 1) :])
+        previous = [previous[0]] * (calls - 1 - len(previous)) + previous
+        return torch.stack([*previous, frame])
+
+    def advanced(self, frame: torch.Tensor, fired: bool, calls: int) -> CounterState:
+        recent = (*self.recent, frame.detach())[-(calls - 1) :]
+        return CounterState(self.count + int(fired), recent)
+
+    @property
+    def nbytes(self) -> int:
+        return sum(f.element_size() * f.numel() for f in self.recent)
+
+    def tensors(self) -> dict[str, torch.Tensor]:
+        return {"recent": torch.stack(self.recent).contiguous().cpu()} if self.recent else {}
+
+    @classmethod
+    def read(cls, meta: dict[str, str], tensors: dict[str, torch.Tensor], device) -> CounterState:
+        recent = tuple(tensors["recent"].to(device)) if "recent" in tensors else ()
+        return cls(int(meta.get("count", 0)), recent)
+
+
+@dataclass(frozen=True)
 class MemoryBank:
     """Reference-path memory: the compressed frames m_0 .. m_{F-1}, each (S, d_b)."""
 
     frames: tuple[torch.Tensor, ...] = ()
+    counter: CounterState = field(default_factory=CounterState)
 
     @property
     def num_frames(self) -> int:
         return len(self.frames)
 
     def append(self, frame: torch.Tensor) -> MemoryBank:
-        return MemoryBank((*self.frames, frame.detach()))
+        return dataclasses.replace(self, frames=(*self.frames, frame.detach()))
 
     def to_bytes(self) -> bytes:
         """A safetensors blob (no pickle): the frames stacked, their count in the metadata."""
-        meta = {"format": str(MEMORY_FORMAT_VERSION), "frames": str(self.num_frames)}
+        meta = {
+            "format": str(MEMORY_FORMAT_VERSION),
+            "frames": str(self.num_frames),
+            "count": str(self.counter.count),
+        }
         tensors = {"frames": torch.stack(self.frames).contiguous().cpu()} if self.frames else {}
-        return save_safetensors(tensors, metadata=meta)
+        return save_safetensors(tensors | self.counter.tensors(), metadata=meta)
 
     @classmethod
     def from_bytes(cls, blob: bytes, device=None) -> MemoryBank:
@@ -68,7 +111,7 @@ class MemoryBank:
         frames = tuple(tensors["frames"].to(device)) if "frames" in tensors else ()
         if len(frames) != int(meta["frames"]):
             raise ValueError(f"memory blob holds {len(frames)} frames, says {meta['frames']}")
-        return cls(frames)
+        return cls(frames, CounterState.read(meta, tensors, device))
 
 
 @dataclass(frozen=True)
@@ -79,6 +122,7 @@ class RunningSums:
     s2: torch.Tensor
     tokens: int = 0
     frames: int = 0
+    counter: CounterState = field(default_factory=CounterState)
 
     @classmethod
     def empty(cls, config: AdapterConfig, dtype=torch.float32, device=None) -> RunningSums:
@@ -92,12 +136,17 @@ class RunningSums:
 
     @property
     def nbytes(self) -> int:
-        return self.s1.element_size() * (self.s1.numel() + self.s2.numel())
+        sums = self.s1.element_size() * (self.s1.numel() + self.s2.numel())
+        return sums + self.counter.nbytes
 
     def add(self, s1: torch.Tensor, s2: torch.Tensor, tokens: int) -> RunningSums:
         """The memory after one more frame whose terms are s1, s2 (depth, H, d, d)."""
-        return RunningSums(
-            self.s1 + s1.detach(), self.s2 + s2.detach(), self.tokens + tokens, self.frames + 1
+        return dataclasses.replace(
+            self,
+            s1=self.s1 + s1.detach(),
+            s2=self.s2 + s2.detach(),
+            tokens=self.tokens + tokens,
+            frames=self.frames + 1,
         )
 
     def to_bytes(self) -> bytes:
@@ -106,9 +155,10 @@ class RunningSums:
             "format": str(MEMORY_FORMAT_VERSION),
             "tokens": str(self.tokens),
             "frames": str(self.frames),
+            "count": str(self.counter.count),
         }
         tensors = {"s1": self.s1.contiguous().cpu(), "s2": self.s2.contiguous().cpu()}
-        return save_safetensors(tensors, metadata=meta)
+        return save_safetensors(tensors | self.counter.tensors(), metadata=meta)
 
     @classmethod
     def from_bytes(cls, blob: bytes, device=None) -> RunningSums:
@@ -119,6 +169,7 @@ class RunningSums:
             tensors["s2"].to(device),
             tokens=int(meta["tokens"]),
             frames=int(meta["frames"]),
+            counter=CounterState.read(meta, tensors, device),
         )
 
 

@@ -11,10 +11,14 @@ banks (the paper's way, differentiable, used in training and as the reference), 
 `forward_from_sums` reads per-session running sums (the serving path, constant cost in the
 episode length). `step` runs one replanning step and returns the memories with Phi(X_t) appended
 after the forward pass, so the current frame is never in its own history.
+
+With a milestone counter (`AdapterConfig.counter`, counter.py) p_t is the counted coordinate
+instead of the head's, and each step logs every view's Phi(X_t), which the counter reads.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -23,6 +27,7 @@ from torch import nn
 
 from taskanchor.adapter.block import CATTTBlock
 from taskanchor.adapter.config import AdapterConfig
+from taskanchor.adapter.counter import MilestoneCounter
 from taskanchor.adapter.memory import (
     HistoryBatch,
     MemoryBank,
@@ -57,6 +62,11 @@ class TaskAnchorAdapter(nn.Module):
         self.P_out = nn.Linear(w, config.d_b)
         self.norm_p = nn.LayerNorm(w, eps=config.ln_eps)
         self.W_p = nn.Linear(w, 1)  # weight W_p and bias b_p of the coordinate head
+        self.counter = (
+            MilestoneCounter(config.counter, config.logged_tokens * config.d_b)
+            if config.counter
+            else None
+        )
         self.register_buffer("view_ids", torch.tensor(config.layout.view_ids()), persistent=False)
         self.register_buffer("residual_mask", self._residual_mask(config), persistent=False)
         self._init_weights()
@@ -86,6 +96,28 @@ class TaskAnchorAdapter(nn.Module):
         layout = self.config.layout
         grid_tokens = X[:, layout.main_grid_slice()]
         return compress_grid(grid_tokens, layout.grid, self.config.history_grid)
+
+    def log_frames(self, X: torch.Tensor) -> torch.Tensor:
+        """What a step logs: Phi(X_t), of every view with a counter.  (B, T, d_b) -> (B, L, d_b)"""
+        if self.counter is None:
+            return self.compress(X)
+        layout = self.config.layout
+        offset = int(layout.global_token)
+        views = [
+            X[:, v * layout.tokens_per_view + offset :][:, : layout.grid**2]
+            for v in range(layout.num_views)
+        ]
+        grids = torch.cat(views)  # (V * B, grid^2, d_b), view-major
+        small = compress_grid(grids, layout.grid, self.config.history_grid)
+        return torch.cat(small.chunk(layout.num_views), dim=1)  # (B, V * S, d_b)
+
+    def memory_frames(self, logged: torch.Tensor) -> torch.Tensor:
+        """The memory's frames Phi(X_t) of the main view in logged frames.  (..., L, d_b)"""
+        if self.counter is None:
+            return logged
+        s = self.config.tokens_per_frame
+        start = self.config.layout.main_view * s
+        return logged[..., start : start + s, :]
 
     def frame_sums(self, frames: torch.Tensor, frame_index: torch.Tensor) -> SumsBatch:
         """Each block's gradient terms of one new frame per session.
@@ -188,9 +220,10 @@ class TaskAnchorAdapter(nn.Module):
     def step_with_frames(
         self, X: torch.Tensor, memories: Sequence[Memory]
     ) -> tuple[AdapterOutput, list[Memory], torch.Tensor]:
-        """`step`, also returning the frames Phi(X_t) it appended (B, S, d_b): what a session
+        """`step`, also returning the frames it logged (B, L, d_b) (`log_frames`): what a session
         store outside the process logs instead of the whole memory."""
-        frames = self.compress(X)  # (B, S, d_b)
+        logged = self.log_frames(X)
+        frames = self.memory_frames(logged)  # (B, S, d_b)
         if all(isinstance(m, RunningSums) for m in memories):
             out = self.forward_from_sums(X, SumsBatch.stack(memories))
             index = torch.tensor([m.frames for m in memories], device=X.device)
@@ -198,18 +231,30 @@ class TaskAnchorAdapter(nn.Module):
             updated = [
                 m.add(new.s1[i], new.s2[i], int(new.count[i])) for i, m in enumerate(memories)
             ]
-            return out, updated, frames
-        if all(isinstance(m, MemoryBank) for m in memories):
+        elif all(isinstance(m, MemoryBank) for m in memories):
             history = HistoryBatch.from_banks(
                 memories, self.config.tokens_per_frame, self.config.d_b, X
             )
             out = self.forward(X, history)
-            return out, [m.append(frames[i]) for i, m in enumerate(memories)], frames
-        raise TypeError("memories must be all MemoryBank or all RunningSums")
+            updated = [m.append(frames[i]) for i, m in enumerate(memories)]
+        else:
+            raise TypeError("memories must be all MemoryBank or all RunningSums")
+        if self.counter is None:
+            return out, updated, logged
+        states = self.counter.advance([m.counter for m in memories], logged)
+        updated = [dataclasses.replace(m, counter=c) for m, c in zip(updated, states, strict=True)]
+        p = torch.tensor([self.counter.coordinate(c.count) for c in states], device=X.device)
+        return dataclasses.replace(out, p=p.to(out.p.dtype)), updated, logged
 
-    def fold(self, memory: Memory, frames: torch.Tensor) -> Memory:
-        """The memory after appending `frames` (F, S, d_b) in order, as F calls of `step` append
-        them: how a replica that picks a session up rebuilds its memory from the logged frames."""
+    def fold(self, memory: Memory, logged: torch.Tensor) -> Memory:
+        """The memory after F calls of `step` that logged `logged` (F, L, d_b), in order: how a
+        replica that picks a session up rebuilds its memory from the logged frames."""
+        if self.counter is not None:
+            state = memory.counter
+            for frame in logged:
+                (state,) = self.counter.advance([state], frame[None])
+            memory = dataclasses.replace(memory, counter=state)
+        frames = self.memory_frames(logged)
         if isinstance(memory, MemoryBank):
             for frame in frames:
                 memory = memory.append(frame)

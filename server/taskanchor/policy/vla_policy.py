@@ -32,7 +32,7 @@ class AdapterStep:
     X: torch.Tensor  # (B, T, d_b) what the fusion module sees
     coordinates: list[float] | None  # the adapter's p_t; None without an adapter
     memories: list[Any]
-    frames: torch.Tensor | None = None  # (B, S, d_b) the frames appended; None without an adapter
+    frames: torch.Tensor | None = None  # (B, L, d_b) the frames logged; None without an adapter
 
 
 class VLAPolicy(nn.Module):
@@ -136,7 +136,7 @@ class VLAPolicy(nn.Module):
     def fold_frames(self, memory: Memory | None, frames: Sequence[bytes]) -> Memory | None:
         if self.adapter is None or not frames:
             return memory
-        shape = (self.adapter.config.tokens_per_frame, self.adapter.config.d_b)
+        shape = (self.adapter.config.logged_tokens, self.adapter.config.d_b)
         tensors = torch.stack([_frame_tensor(blob, shape) for blob in frames])
         return self.adapter.fold(memory, tensors.to(self.device, self.adapter.P_in.weight.dtype))
 

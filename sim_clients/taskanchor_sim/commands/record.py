@@ -1,4 +1,5 @@
-"""`taskanchor-sim record`: expert demonstrations as a LeRobotDataset v3 with milestone labels.
+"""`taskanchor-sim record`: episodes as a LeRobotDataset v3 with milestone labels, driven by the
+scripted expert (demonstrations, the default) or by a policy (its own episodes, DAgger-style).
 
 Every frame carries its milestone m and coordinate p* = m / M, and where the task's objects are
 relative to the gripper (`annotation.objects`, a training target only). Episodes the expert
@@ -9,6 +10,19 @@ With `--misses P` (LiftThreeTimes) the arm leads that share of the lifts with a 
 descends beside the block, closes on nothing, rises, opens and goes home, then lifts for real)
 while the clean expert labels every frame; `annotation.on_plan` marks the frames whose label
 the arm did not follow (every frame of every recording carries it, True without misses).
+
+With `--driver policy --checkpoint DIR` a checkpoint (the `policy` extra, loaded in this process)
+drives every episode from its first step to its end: it is called every `--execute` steps (by
+default its checkpoint's execution horizon) and that prefix of its chunk is executed, with a
+fresh memory per episode and the serving path's noise seeds (`step_noise_seed(seed, call)`),
+while the scripted expert follows the episode and labels every frame with its action there and
+the task's true milestone (`run_handover_episode` with no handover, `from_start`). Every episode
+is written, successes and failures alike (`success` says which), and the policy's success rate
+on those seeds is printed. The policy's steps are off the expert's plan (`annotation.on_plan`
+False). `--coordinate truth` puts the true coordinate m / M of the current state into the
+policy's prompt in place of its own: the policy acts as if it knew the task state. The
+checkpoint's camera size and state width are the `--image-size` and `--proprioception` (another
+one given is refused); one process only.
 
 Cameras are stored as lossless PNG frames inside data/*.parquet, or with `--video` as H.264
 mp4 files under videos/ (LeRobot's video-backed layout: far smaller, lossy by a few intensity
@@ -21,25 +35,48 @@ import argparse
 import multiprocessing
 import sys
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from tqdm import tqdm
 
 from taskanchor_data import DatasetWriter, StorageSettings
-from taskanchor_sim.env import CONTROL_HZ, OBJECT_NAMES, PROPRIOCEPTION, ROBOT_TYPE
+from taskanchor_sim.env import (
+    CAMERAS,
+    CONTROL_HZ,
+    OBJECT_NAMES,
+    PROPRIOCEPTION,
+    ROBOT_TYPE,
+    TaskEnv,
+    proprioception_for,
+)
 from taskanchor_sim.experts import MISS_TASKS
-from taskanchor_sim.rollout import run_expert_episode
+from taskanchor_sim.rollout import ExpertEpisode, make_env, run_expert_episode, run_handover_episode
 from taskanchor_sim.tasks import TASKS
+
+PROG = "taskanchor-sim record"
+DEFAULT_IMAGE_SIZE = 96
+_NEVER = max(spec.horizon for spec in TASKS.values()) + 1  # a handover no episode reaches
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser("record", help="record expert demonstrations (LeRobot v3)")
+    parser = subparsers.add_parser(
+        "record",
+        help="record expert demonstrations, or a policy's episodes labelled by the expert "
+        "(LeRobot v3)",
+    )
     parser.add_argument("--task", default="all", help="a task name or 'all' (default)")
     parser.add_argument("--episodes", type=_positive, required=True, help="episodes per task")
     parser.add_argument("--seed-start", type=int, default=0, help="first seed (default 0)")
     parser.add_argument("--out", type=Path, required=True, help="dataset folder (must not exist)")
-    parser.add_argument("--image-size", type=int, default=96, help="camera size in pixels")
+    parser.add_argument(
+        "--image-size",
+        type=int,
+        help=f"camera size in pixels (default {DEFAULT_IMAGE_SIZE}; "
+        "with --driver policy the checkpoint's)",
+    )
     parser.add_argument(
         "--video",
         action="store_true",
@@ -68,14 +105,46 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--proprioception",
         choices=sorted(PROPRIOCEPTION),
-        default="pose",
         help=(
             "what the state holds: the gripper's pose and opening (default), or those and "
-            "their change over the last control step (pose+motion)"
+            "their change over the last control step (pose+motion); with --driver policy the "
+            "checkpoint's state width decides"
         ),
     )
     parser.add_argument("--workers", type=_positive, default=1, help="parallel simulator processes")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing dataset")
+    parser.add_argument(
+        "--driver",
+        choices=("expert", "policy"),
+        default="expert",
+        help=(
+            "who moves the arm: the scripted expert (default: demonstrations, failures left "
+            "out) or a checkpoint (--checkpoint; its own episodes, every frame labelled by the "
+            "expert, every episode written: DAgger)"
+        ),
+    )
+    parser.add_argument(
+        "--checkpoint", help="with --driver policy: a checkpoint folder or 'default'"
+    )
+    parser.add_argument(
+        "--coordinate",
+        choices=("own", "truth"),
+        help=(
+            "with --driver policy: the coordinate in the policy's prompt, its own (default) or "
+            "the true m / M of the current state"
+        ),
+    )
+    parser.add_argument(
+        "--execute",
+        type=_positive,
+        help=(
+            "with --driver policy: actions of each chunk executed before the policy is called "
+            "again (default: the checkpoint's execution horizon)"
+        ),
+    )
+    parser.add_argument(
+        "--threads", type=_positive, help="with --driver policy: torch threads (default: torch's)"
+    )
     parser.set_defaults(func=run)
 
 
@@ -84,42 +153,32 @@ def run(args: argparse.Namespace) -> int:
     unknown = [n for n in names if n not in TASKS]
     if unknown:
         raise SystemExit(f"unknown task {unknown[0]!r}; choose from: all, {', '.join(TASKS)}")
+    if args.driver == "policy":
+        return _record_policy(args, names)
+    for option in ("checkpoint", "coordinate", "execute", "threads"):
+        if getattr(args, option) is not None:
+            raise SystemExit(
+                f"{PROG}: --{option} is an option of --driver policy; the expert drives here"
+            )
     if args.misses > 0:
         without = [n for n in names if n not in MISS_TASKS]
         if without:
             raise SystemExit(
-                f"taskanchor-sim record: --misses is an option of {', '.join(MISS_TASKS)}; "
+                f"{PROG}: --misses is an option of {', '.join(MISS_TASKS)}; "
                 f"the {without[0]} expert makes no misses"
             )
         if args.action_noise > 0:
-            raise SystemExit(
-                "taskanchor-sim record: --misses and --action-noise do not combine; choose one"
-            )
-    if args.video and args.image_size % 2:
-        raise SystemExit(
-            f"taskanchor-sim record: --video needs an even --image-size (H.264 in yuv420p), "
-            f"got {args.image_size}"
-        )
+            raise SystemExit(f"{PROG}: --misses and --action-noise do not combine; choose one")
+    image_size = DEFAULT_IMAGE_SIZE if args.image_size is None else args.image_size
+    proprioception = args.proprioception or "pose"
+    _check_video(args, image_size)
     jobs = [
-        (name, seed, args.image_size, args.action_noise, args.proprioception, args.misses)
+        (name, seed, image_size, args.action_noise, proprioception, args.misses)
         for name in names
         for seed in range(args.seed_start, args.seed_start + args.episodes)
     ]
     failed: dict[str, int] = {}
-    try:
-        writer = DatasetWriter(
-            args.out,
-            fps=CONTROL_HZ,
-            robot_type=ROBOT_TYPE,
-            state_names=PROPRIOCEPTION[args.proprioception],
-            object_names=OBJECT_NAMES,
-            on_plan=True,
-            overwrite=args.overwrite,
-            storage=StorageSettings(camera_dtype="video" if args.video else "image"),
-        )
-    except FileExistsError as error:
-        raise SystemExit(f"taskanchor-sim record: {error}") from None
-    with writer as w:
+    with _writer(args, proprioception) as w:
         for name, frames, success in tqdm(
             _rollouts(jobs, args.workers), total=len(jobs), desc="record"
         ):
@@ -132,6 +191,29 @@ def run(args: argparse.Namespace) -> int:
     for name, count in failed.items():
         print(f"  left out {count} failed expert episode(s) of {name}", file=sys.stderr)
     return 0
+
+
+def _check_video(args: argparse.Namespace, image_size: int) -> None:
+    if args.video and image_size % 2:
+        raise SystemExit(
+            f"{PROG}: --video needs an even --image-size (H.264 in yuv420p), got {image_size}"
+        )
+
+
+def _writer(args: argparse.Namespace, proprioception: str) -> DatasetWriter:
+    try:
+        return DatasetWriter(
+            args.out,
+            fps=CONTROL_HZ,
+            robot_type=ROBOT_TYPE,
+            state_names=PROPRIOCEPTION[proprioception],
+            object_names=OBJECT_NAMES,
+            on_plan=True,
+            overwrite=args.overwrite,
+            storage=StorageSettings(camera_dtype="video" if args.video else "image"),
+        )
+    except FileExistsError as error:
+        raise SystemExit(f"{PROG}: {error}") from None
 
 
 def _rollouts(jobs: list[tuple], workers: int) -> Iterator[tuple[str, list[dict[str, Any]], bool]]:
@@ -157,6 +239,172 @@ def _rollout(
     success = episode.result.success
     frames = [frame | {"success": success} for frame in episode.frames]  # an episode-level flag
     return name, frames, success
+
+
+# ---- --driver policy ------------------------------------------------------------------------
+
+
+def _record_policy(args: argparse.Namespace, names: list[str]) -> int:
+    """A checkpoint drives every episode in this process; the expert labels; all are written."""
+    if args.checkpoint is None:
+        raise SystemExit(f"{PROG}: --driver policy needs --checkpoint DIR (or 'default')")
+    if args.misses > 0:
+        raise SystemExit(
+            f"{PROG}: --misses is an option of --driver expert: the policy makes its own misses"
+        )
+    if args.action_noise > 0:
+        raise SystemExit(
+            f"{PROG}: --action-noise is an option of --driver expert: the policy's steps are "
+            "already off the expert's plan"
+        )
+    if args.workers != 1:
+        raise SystemExit(
+            f"{PROG}: --driver policy runs the policy in this process: --workers must be 1"
+        )
+    policy = _load_policy(args)
+    setup = _PolicySetup.of(args, policy, names)
+    _check_video(args, setup.image_size)
+    jobs = [(n, s) for n in names for s in range(args.seed_start, args.seed_start + args.episodes)]
+    succeeded = {name: 0 for name in names}
+    envs: dict[str, TaskEnv] = {}
+    try:
+        for name in names:
+            try:
+                envs[name] = make_env(name, setup.image_size, setup.proprioception)
+            except ValueError as error:
+                raise SystemExit(f"{PROG}: checkpoint {args.checkpoint!r}: {error}") from None
+        with _writer(args, setup.proprioception) as writer, tqdm(jobs, desc="record") as bar:
+            for name, seed in bar:
+                episode = _policy_episode(policy, envs[name], seed, setup)
+                success = episode.result.success
+                frames = [frame | {"success": success} for frame in episode.frames]
+                writer.add_episode(task=TASKS[name].instruction, frames=frames)
+                succeeded[name] += success
+                bar.set_postfix(succeeded=sum(succeeded.values()))
+    finally:
+        for env in envs.values():
+            env.close()
+    print(
+        f"wrote {len(jobs)} episodes to {args.out} (the policy drove, the expert labelled; "
+        f"coordinate {setup.coordinate}, {setup.execute} actions per call)",
+        file=sys.stderr,
+    )
+    for name, count in succeeded.items():
+        print(
+            f"  {name}: the policy succeeded in {count} of {args.episodes} episodes "
+            f"({count / args.episodes:.0%})",
+            file=sys.stderr,
+        )
+    if len(names) > 1:
+        total = sum(succeeded.values())
+        print(f"  all tasks: {total} of {len(jobs)} ({total / len(jobs):.0%})", file=sys.stderr)
+    return 0
+
+
+@dataclass(frozen=True)
+class _PolicySetup:
+    """How the policy's episodes run: what its checkpoint takes, and the options that fit it."""
+
+    proprioception: str
+    image_size: int
+    execute: int
+    coordinate: str
+
+    @classmethod
+    def of(cls, args: argparse.Namespace, policy: Any, names: list[str]) -> _PolicySetup:
+        meta = policy.metadata
+        where = f"checkpoint {args.checkpoint!r}"
+        try:
+            proprioception = proprioception_for(meta.state_dim)
+        except ValueError as error:
+            raise SystemExit(f"{PROG}: {where}: {error}") from None
+        if args.proprioception not in (None, proprioception):
+            given = len(PROPRIOCEPTION[args.proprioception])
+            raise SystemExit(
+                f"{PROG}: {where} takes a state of {meta.state_dim} values ({proprioception}); "
+                f"--proprioception {args.proprioception} gives {given}"
+            )
+        image_size = meta.cameras[0].height
+        if args.image_size not in (None, image_size):
+            raise SystemExit(
+                f"{PROG}: {where} sees {image_size} x {image_size} cameras; "
+                f"--image-size {args.image_size} does not fit it"
+            )
+        missing = [c.name for c in meta.cameras if c.name not in CAMERAS]
+        if missing:
+            raise SystemExit(
+                f"{PROG}: {where} wants a camera {missing[0]!r}; the tasks have "
+                f"{', '.join(CAMERAS)}"
+            )
+        execute = meta.execution_horizon if args.execute is None else args.execute
+        if execute > meta.prediction_horizon:
+            raise SystemExit(
+                f"{PROG}: --execute {execute}: {where} predicts chunks of "
+                f"{meta.prediction_horizon} actions"
+            )
+        coordinate = args.coordinate or "own"
+        variant = getattr(policy, "variant", None)
+        if coordinate == "truth" and not getattr(variant, "uses_coordinate", True):
+            raise SystemExit(
+                f"{PROG}: --coordinate truth: {where} is a {variant} policy, whose prompt holds "
+                "no coordinate to replace"
+            )
+        for name in names:
+            try:
+                policy.check_instruction(TASKS[name].instruction)
+            except ValueError as error:
+                raise SystemExit(
+                    f"{PROG}: {where} cannot take {name}'s instruction: {error}"
+                ) from None
+        return cls(proprioception, image_size, execute, coordinate)
+
+
+def _load_policy(args: argparse.Namespace) -> Any:
+    try:
+        import torch
+
+        from taskanchor.policy import load_policy
+    except ImportError as error:
+        raise SystemExit(
+            f"{PROG}: --driver policy needs the policy extra ({error.name} is missing): "
+            "pip install 'taskanchor-sim[policy]'"
+        ) from None
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    try:
+        return load_policy(args.checkpoint, device="cpu")
+    except (OSError, ValueError) as error:
+        raise SystemExit(f"{PROG}: cannot load checkpoint {args.checkpoint!r}: {error}") from None
+
+
+def _policy_episode(policy: Any, env: TaskEnv, seed: int, setup: _PolicySetup) -> ExpertEpisode:
+    """One episode the policy drives from start to end, every frame labelled by the expert."""
+    from taskanchor.policy import PolicyInput, step_noise_seed
+
+    task = env.task
+    memory = policy.new_memory()
+    step = 0
+
+    def drive(observation: dict[str, Any]) -> np.ndarray:
+        nonlocal memory, step
+        request = PolicyInput(
+            images=observation["images"],
+            state=np.asarray(observation["state"], np.float32),
+            instruction=task.instruction,
+            memory=memory,
+            noise_seed=step_noise_seed(seed, step),
+        )
+        if setup.coordinate == "truth":  # the state drive() sees is the one the env is in now
+            (out,) = policy.act_batch(
+                [request], prompt_coordinates=[env.milestone / task.num_milestones]
+            )
+        else:
+            (out,) = policy.act_batch([request])
+        memory = out.memory
+        step += 1
+        return out.actions[: setup.execute]
+
+    return run_handover_episode(task.name, seed, drive, handover=_NEVER, env=env, from_start=True)
 
 
 def _positive(text: str) -> int:

@@ -131,6 +131,45 @@ def test_another_replica_rebuilds_the_same_memory(redis_server, policy, steps):
     asyncio.run(scenario())
 
 
+@pytest.fixture(scope="module")
+def counted_policy() -> Policy:
+    """The default architecture with a milestone counter, random weights that fire now and then."""
+    from taskanchor.adapter import CounterConfig
+    from taskanchor.backbone import BackboneConfig
+    from taskanchor.policy import Variant, build_policy, small_adapter_config
+
+    torch.manual_seed(0)
+    backbone = BackboneConfig()
+    adapter = dataclasses.replace(small_adapter_config(backbone), counter=CounterConfig(4))
+    policy = build_policy(Variant.TASKANCHOR, backbone, adapter, trained=False, description="")
+    first, last = policy.adapter.counter.net[0], policy.adapter.counter.net[-1]
+    first.reset_parameters()
+    torch.nn.init.normal_(last.weight, std=3.0)
+    return policy.eval()
+
+
+def test_another_replica_rebuilds_the_count_from_the_logged_frames(redis_server, counted_policy):
+    policy = counted_policy
+
+    async def scenario() -> None:
+        mine = await _bound(_store(redis_server.url, policy), policy)
+        theirs = await _bound(_store(redis_server.url, policy), policy)
+        session = await mine.add(_new_session(policy))
+        rng = np.random.default_rng(0)
+        for _ in range(8):  # a snapshot at the sixth step, two frames logged since
+            session = await mine.replace(_stepped(policy, session, rng))
+        picked_up = await theirs.get(session.session_id)
+        assert 0 < session.memory.counter.count < 8, "the test needs a count that rose and held"
+        assert picked_up.memory.counter.count == session.memory.counter.count
+        recent = zip(picked_up.memory.counter.recent, session.memory.counter.recent, strict=True)
+        assert all(torch.equal(a, b) for a, b in recent)
+        assert torch.equal(picked_up.memory.s1, session.memory.s1)
+        await mine.close()
+        await theirs.close()
+
+    asyncio.run(scenario())
+
+
 def test_the_commit_that_lost_its_race_raises_stale_step(redis_server, policy):
     async def scenario() -> None:
         a = await _bound(_store(redis_server.url, policy), policy)
