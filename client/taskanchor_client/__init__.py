@@ -39,7 +39,14 @@ from taskanchor_client.runtime import (
     StepEvent,
 )
 from taskanchor_client.session import PolicyClient, PolicySession
-from taskanchor_client.types import ActResult, Camera, Metadata, Observation, SessionInfo
+from taskanchor_client.types import (
+    ActResult,
+    Camera,
+    Metadata,
+    Observation,
+    PolicyEntry,
+    SessionInfo,
+)
 
 # Provided on first access (and left out of __all__), so that a star import needs no grpcio.
 _GRPC_NAMES = ("GrpcPolicyClient", "GrpcPolicySession", "GrpcStreamingSession")
@@ -69,6 +76,7 @@ __all__ = [
     "Metadata",
     "Observation",
     "PolicyClient",
+    "PolicyEntry",
     "PolicyServerError",
     "PolicySession",
     "ReplyEvent",

@@ -65,13 +65,51 @@ class Camera:
 
 
 @dataclass(frozen=True)
+class PolicyEntry:
+    """One policy of a server that routes each session by its instruction to one of several."""
+
+    name: str
+    variant: str
+    trained: bool
+    description: str
+    instructions: tuple[str, ...]
+
+    @classmethod
+    def from_http(cls, body: Mapping[str, Any]) -> PolicyEntry:
+        where = "metadata reply's policies"
+        instructions = _get(body, "instructions", list, where)
+        if not all(isinstance(text, str) for text in instructions):
+            raise ValueError(f"{where} field 'instructions' must be a list of strings")
+        return cls(
+            name=_get(body, "name", str, where),
+            variant=_get(body, "variant", str, where),
+            trained=_get(body, "trained", bool, where),
+            description=str(body.get("description") or ""),
+            instructions=tuple(instructions),
+        )
+
+    @classmethod
+    def from_proto(cls, message: Any) -> PolicyEntry:
+        return cls(
+            name=message.name,
+            variant=message.variant,
+            trained=message.trained,
+            description=message.description,
+            instructions=tuple(message.instructions),
+        )
+
+
+@dataclass(frozen=True)
 class Metadata:
     """What the server's model is and what it expects (`GET /v1/metadata`, `GetMetadata`).
 
-    variant: "reactive" | "taskanchor" | "coord-only" | "visual-only".
+    variant: "reactive" | "taskanchor" | "coord-only" | "visual-only" ("mixed": a policy set's
+    members differ).
     trained: False when the weights are randomly initialised.
     prediction_horizon / execution_horizon / replanning_horizon: the protocol the model was
     trained for (e.g. 30/30/30 or 20/10/10); `runtime.ExecutionProtocol.from_metadata` builds it.
+    policies: a policy set's members, each session routed to the one that lists its
+    instruction; empty for a server of one policy.
     """
 
     model_name: str
@@ -87,6 +125,7 @@ class Metadata:
     cameras: tuple[Camera, ...]
     instructions: tuple[str, ...]
     protocol_version: str
+    policies: tuple[PolicyEntry, ...] = ()
 
     def __post_init__(self) -> None:
         for name in (
@@ -121,6 +160,7 @@ class Metadata:
             cameras=tuple(Camera.from_http(camera) for camera in cameras),
             instructions=tuple(instructions),
             protocol_version=str(_get(body, "protocol_version", (str, int), where)),
+            policies=tuple(PolicyEntry.from_http(p) for p in _policies(body, where)),
         )
 
     @classmethod
@@ -139,7 +179,16 @@ class Metadata:
             cameras=tuple(Camera.from_proto(camera) for camera in message.cameras),
             instructions=tuple(message.instructions),
             protocol_version=message.protocol_version,
+            policies=tuple(PolicyEntry.from_proto(p) for p in message.policies),
         )
+
+
+def _policies(body: Mapping[str, Any], where: str) -> list[Mapping[str, Any]]:
+    """A policy set's members; an older server sends none."""
+    policies = body.get("policies") or []
+    if not isinstance(policies, list) or not all(isinstance(p, Mapping) for p in policies):
+        raise ValueError(f"{where} field 'policies' must be a list of objects")
+    return policies
 
 
 @dataclass(frozen=True)

@@ -52,3 +52,31 @@ def test_a_policy_whose_state_no_task_gives_is_a_usage_error(tmp_path, capsys):
     assert main(argv) == 2
     assert "takes a state of 7 values" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
+
+
+def test_a_policy_set_runs_each_task_on_its_own_checkpoint(tmp_path, capsys):
+    from taskanchor.policy import write_policy_set
+    from taskanchor_sim.tasks import TASKS
+
+    members = {}
+    for seed, task in enumerate(("ObserveAndPick", "LiftThreeTimes")):
+        members[task] = save_tiny_checkpoint(
+            tmp_path / task,
+            image_size=96,
+            horizon=20,
+            instructions=(TASKS[task].instruction,),
+            seed=seed,
+        )
+    write_policy_set(tmp_path / "set", members)
+    argv = ["eval", "--checkpoint", str(tmp_path / "set"), "--episodes", "1", "--threads", "1"]
+    argv += ["--video-episodes", "0", "--no-reference", "--no-plots"]
+    out = tmp_path / "eval"
+    assert main([*argv, "--task", "ObserveAndPick,LiftThreeTimes", "--out", str(out)]) == 0
+    results = json.loads((out / "results.json").read_text())
+    assert {t: r["episodes"] for t, r in results["tasks"].items()} == {
+        "ObserveAndPick": 1,
+        "LiftThreeTimes": 1,
+    }
+    assert main([*argv, "--task", "PutBackBlock", "--out", str(tmp_path / "x")]) == 2
+    assert "cannot run PutBackBlock: no policy of this set takes" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()

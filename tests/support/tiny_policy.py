@@ -28,10 +28,13 @@ def save_tiny_checkpoint(
     image_size: int = CAMERA,
     horizon: int = 4,
     replanning: int = 10,
+    instructions: tuple[str, ...] = (),
+    seed: int = 0,
 ) -> Path:
     """`horizon`: the chunk's length; `replanning`: the steps of a chunk executed before the next
-    call (a robot loop executes 10 by default: a chunk of 20 for one)."""
-    torch.manual_seed(0)
+    call (a robot loop executes 10 by default: a chunk of 20 for one); `instructions`: the ones
+    its metadata lists (a policy set routes them to it)."""
+    torch.manual_seed(seed)
     backbone = BackboneConfig(
         cameras=CAMERAS,
         image_size=image_size,
@@ -56,6 +59,7 @@ def save_tiny_checkpoint(
         trained=False,
         description="tiny test checkpoint",
         replanning=replanning,
+        instructions=instructions,
     )
     save_checkpoint(policy, directory)
     return directory

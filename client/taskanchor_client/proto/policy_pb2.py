@@ -24,7 +24,7 @@ _sym_db = _symbol_database.Default()
 
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x0cpolicy.proto\x12\rtaskanchor.v1\"4\n\x06Tensor\x12\r\n\x05\x64type\x18\x01 \x01(\t\x12\r\n\x05shape\x18\x02 \x03(\x03\x12\x0c\n\x04\x64\x61ta\x18\x03 \x01(\x0c\"\xb1\x01\n\x0bObservation\x12\x36\n\x06images\x18\x01 \x03(\x0b\x32&.taskanchor.v1.Observation.ImagesEntry\x12$\n\x05state\x18\x02 \x01(\x0b\x32\x15.taskanchor.v1.Tensor\x1a\x44\n\x0bImagesEntry\x12\x0b\n\x03key\x18\x01 \x01(\t\x12$\n\x05value\x18\x02 \x01(\x0b\x32\x15.taskanchor.v1.Tensor:\x02\x38\x01\"5\n\x06\x43\x61mera\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\x0e\n\x06height\x18\x02 \x01(\x05\x12\r\n\x05width\x18\x03 \x01(\x05\"\x14\n\x12GetMetadataRequest\"\xbe\x02\n\x08Metadata\x12\x12\n\nmodel_name\x18\x01 \x01(\t\x12\x15\n\rmodel_version\x18\x02 \x01(\t\x12\x0f\n\x07variant\x18\x03 \x01(\t\x12\x0f\n\x07trained\x18\x04 \x01(\x08\x12\x13\n\x0b\x64\x65scription\x18\x05 \x01(\t\x12\x12\n\naction_dim\x18\x06 \x01(\x05\x12\x11\n\tstate_dim\x18\x07 \x01(\x05\x12\x1a\n\x12prediction_horizon\x18\x08 \x01(\x05\x12\x19\n\x11\x65xecution_horizon\x18\t \x01(\x05\x12\x1a\n\x12replanning_horizon\x18\n \x01(\x05\x12&\n\x07\x63\x61meras\x18\x0b \x03(\x0b\x32\x15.taskanchor.v1.Camera\x12\x14\n\x0cinstructions\x18\x0c \x03(\t\x12\x18\n\x10protocol_version\x18\r \x01(\t\"G\n\x14\x43reateSessionRequest\x12\x13\n\x0binstruction\x18\x01 \x01(\t\x12\x11\n\x04seed\x18\x02 \x01(\x04H\x00\x88\x01\x01\x42\x07\n\x05_seed\"\'\n\x11GetSessionRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\"\xc6\x01\n\x07Session\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\x13\n\x0binstruction\x18\x02 \x01(\t\x12\x11\n\tnext_step\x18\x03 \x01(\x03\x12\x15\n\rmemory_frames\x18\x04 \x01(\x03\x12\x1c\n\x0flast_coordinate\x18\x05 \x01(\x01H\x00\x88\x01\x01\x12\x12\n\ncreated_at\x18\x06 \x01(\x01\x12\x14\n\x0clast_used_at\x18\x07 \x01(\x01\x12\x0c\n\x04seed\x18\x08 \x01(\x04\x42\x12\n\x10_last_coordinate\"_\n\nActRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\x0c\n\x04step\x18\x02 \x01(\x03\x12/\n\x0bobservation\x18\x03 \x01(\x0b\x32\x1a.taskanchor.v1.Observation\"\x90\x02\n\x08\x41\x63tReply\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\x0c\n\x04step\x18\x02 \x01(\x03\x12&\n\x07\x61\x63tions\x18\x03 \x01(\x0b\x32\x15.taskanchor.v1.Tensor\x12\x17\n\ncoordinate\x18\x04 \x01(\x01H\x00\x88\x01\x01\x12\x15\n\rmemory_frames\x18\x05 \x01(\x03\x12\x38\n\ttiming_ms\x18\x06 \x03(\x0b\x32%.taskanchor.v1.ActReply.TimingMsEntry\x12\x10\n\x08replayed\x18\x07 \x01(\x08\x1a/\n\rTimingMsEntry\x12\x0b\n\x03key\x18\x01 \x01(\t\x12\r\n\x05value\x18\x02 \x01(\x01:\x02\x38\x01\x42\r\n\x0b_coordinate\")\n\x13\x43loseSessionRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\"\x13\n\x11\x43loseSessionReply2\xc6\x03\n\rPolicyService\x12I\n\x0bGetMetadata\x12!.taskanchor.v1.GetMetadataRequest\x1a\x17.taskanchor.v1.Metadata\x12L\n\rCreateSession\x12#.taskanchor.v1.CreateSessionRequest\x1a\x16.taskanchor.v1.Session\x12\x46\n\nGetSession\x12 .taskanchor.v1.GetSessionRequest\x1a\x16.taskanchor.v1.Session\x12\x39\n\x03\x41\x63t\x12\x19.taskanchor.v1.ActRequest\x1a\x17.taskanchor.v1.ActReply\x12\x43\n\tStreamAct\x12\x19.taskanchor.v1.ActRequest\x1a\x17.taskanchor.v1.ActReply(\x01\x30\x01\x12T\n\x0c\x43loseSession\x12\".taskanchor.v1.CloseSessionRequest\x1a .taskanchor.v1.CloseSessionReplyb\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x0cpolicy.proto\x12\rtaskanchor.v1\"4\n\x06Tensor\x12\r\n\x05\x64type\x18\x01 \x01(\t\x12\r\n\x05shape\x18\x02 \x03(\x03\x12\x0c\n\x04\x64\x61ta\x18\x03 \x01(\x0c\"\xb1\x01\n\x0bObservation\x12\x36\n\x06images\x18\x01 \x03(\x0b\x32&.taskanchor.v1.Observation.ImagesEntry\x12$\n\x05state\x18\x02 \x01(\x0b\x32\x15.taskanchor.v1.Tensor\x1a\x44\n\x0bImagesEntry\x12\x0b\n\x03key\x18\x01 \x01(\t\x12$\n\x05value\x18\x02 \x01(\x0b\x32\x15.taskanchor.v1.Tensor:\x02\x38\x01\"5\n\x06\x43\x61mera\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\x0e\n\x06height\x18\x02 \x01(\x05\x12\r\n\x05width\x18\x03 \x01(\x05\"\x14\n\x12GetMetadataRequest\"\xec\x02\n\x08Metadata\x12\x12\n\nmodel_name\x18\x01 \x01(\t\x12\x15\n\rmodel_version\x18\x02 \x01(\t\x12\x0f\n\x07variant\x18\x03 \x01(\t\x12\x0f\n\x07trained\x18\x04 \x01(\x08\x12\x13\n\x0b\x64\x65scription\x18\x05 \x01(\t\x12\x12\n\naction_dim\x18\x06 \x01(\x05\x12\x11\n\tstate_dim\x18\x07 \x01(\x05\x12\x1a\n\x12prediction_horizon\x18\x08 \x01(\x05\x12\x19\n\x11\x65xecution_horizon\x18\t \x01(\x05\x12\x1a\n\x12replanning_horizon\x18\n \x01(\x05\x12&\n\x07\x63\x61meras\x18\x0b \x03(\x0b\x32\x15.taskanchor.v1.Camera\x12\x14\n\x0cinstructions\x18\x0c \x03(\t\x12\x18\n\x10protocol_version\x18\r \x01(\t\x12,\n\x08policies\x18\x0e \x03(\x0b\x32\x1a.taskanchor.v1.PolicyEntry\"h\n\x0bPolicyEntry\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\x0f\n\x07variant\x18\x02 \x01(\t\x12\x0f\n\x07trained\x18\x03 \x01(\x08\x12\x13\n\x0b\x64\x65scription\x18\x04 \x01(\t\x12\x14\n\x0cinstructions\x18\x05 \x03(\t\"G\n\x14\x43reateSessionRequest\x12\x13\n\x0binstruction\x18\x01 \x01(\t\x12\x11\n\x04seed\x18\x02 \x01(\x04H\x00\x88\x01\x01\x42\x07\n\x05_seed\"\'\n\x11GetSessionRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\"\xc6\x01\n\x07Session\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\x13\n\x0binstruction\x18\x02 \x01(\t\x12\x11\n\tnext_step\x18\x03 \x01(\x03\x12\x15\n\rmemory_frames\x18\x04 \x01(\x03\x12\x1c\n\x0flast_coordinate\x18\x05 \x01(\x01H\x00\x88\x01\x01\x12\x12\n\ncreated_at\x18\x06 \x01(\x01\x12\x14\n\x0clast_used_at\x18\x07 \x01(\x01\x12\x0c\n\x04seed\x18\x08 \x01(\x04\x42\x12\n\x10_last_coordinate\"_\n\nActRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\x0c\n\x04step\x18\x02 \x01(\x03\x12/\n\x0bobservation\x18\x03 \x01(\x0b\x32\x1a.taskanchor.v1.Observation\"\x90\x02\n\x08\x41\x63tReply\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\x0c\n\x04step\x18\x02 \x01(\x03\x12&\n\x07\x61\x63tions\x18\x03 \x01(\x0b\x32\x15.taskanchor.v1.Tensor\x12\x17\n\ncoordinate\x18\x04 \x01(\x01H\x00\x88\x01\x01\x12\x15\n\rmemory_frames\x18\x05 \x01(\x03\x12\x38\n\ttiming_ms\x18\x06 \x03(\x0b\x32%.taskanchor.v1.ActReply.TimingMsEntry\x12\x10\n\x08replayed\x18\x07 \x01(\x08\x1a/\n\rTimingMsEntry\x12\x0b\n\x03key\x18\x01 \x01(\t\x12\r\n\x05value\x18\x02 \x01(\x01:\x02\x38\x01\x42\r\n\x0b_coordinate\")\n\x13\x43loseSessionRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\"\x13\n\x11\x43loseSessionReply2\xc6\x03\n\rPolicyService\x12I\n\x0bGetMetadata\x12!.taskanchor.v1.GetMetadataRequest\x1a\x17.taskanchor.v1.Metadata\x12L\n\rCreateSession\x12#.taskanchor.v1.CreateSessionRequest\x1a\x16.taskanchor.v1.Session\x12\x46\n\nGetSession\x12 .taskanchor.v1.GetSessionRequest\x1a\x16.taskanchor.v1.Session\x12\x39\n\x03\x41\x63t\x12\x19.taskanchor.v1.ActRequest\x1a\x17.taskanchor.v1.ActReply\x12\x43\n\tStreamAct\x12\x19.taskanchor.v1.ActRequest\x1a\x17.taskanchor.v1.ActReply(\x01\x30\x01\x12T\n\x0c\x43loseSession\x12\".taskanchor.v1.CloseSessionRequest\x1a .taskanchor.v1.CloseSessionReplyb\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
@@ -46,23 +46,25 @@ if not _descriptor._USE_C_DESCRIPTORS:
   _globals['_GETMETADATAREQUEST']._serialized_start=320
   _globals['_GETMETADATAREQUEST']._serialized_end=340
   _globals['_METADATA']._serialized_start=343
-  _globals['_METADATA']._serialized_end=661
-  _globals['_CREATESESSIONREQUEST']._serialized_start=663
-  _globals['_CREATESESSIONREQUEST']._serialized_end=734
-  _globals['_GETSESSIONREQUEST']._serialized_start=736
-  _globals['_GETSESSIONREQUEST']._serialized_end=775
-  _globals['_SESSION']._serialized_start=778
-  _globals['_SESSION']._serialized_end=976
-  _globals['_ACTREQUEST']._serialized_start=978
-  _globals['_ACTREQUEST']._serialized_end=1073
-  _globals['_ACTREPLY']._serialized_start=1076
-  _globals['_ACTREPLY']._serialized_end=1348
-  _globals['_ACTREPLY_TIMINGMSENTRY']._serialized_start=1286
-  _globals['_ACTREPLY_TIMINGMSENTRY']._serialized_end=1333
-  _globals['_CLOSESESSIONREQUEST']._serialized_start=1350
-  _globals['_CLOSESESSIONREQUEST']._serialized_end=1391
-  _globals['_CLOSESESSIONREPLY']._serialized_start=1393
-  _globals['_CLOSESESSIONREPLY']._serialized_end=1412
-  _globals['_POLICYSERVICE']._serialized_start=1415
-  _globals['_POLICYSERVICE']._serialized_end=1869
+  _globals['_METADATA']._serialized_end=707
+  _globals['_POLICYENTRY']._serialized_start=709
+  _globals['_POLICYENTRY']._serialized_end=813
+  _globals['_CREATESESSIONREQUEST']._serialized_start=815
+  _globals['_CREATESESSIONREQUEST']._serialized_end=886
+  _globals['_GETSESSIONREQUEST']._serialized_start=888
+  _globals['_GETSESSIONREQUEST']._serialized_end=927
+  _globals['_SESSION']._serialized_start=930
+  _globals['_SESSION']._serialized_end=1128
+  _globals['_ACTREQUEST']._serialized_start=1130
+  _globals['_ACTREQUEST']._serialized_end=1225
+  _globals['_ACTREPLY']._serialized_start=1228
+  _globals['_ACTREPLY']._serialized_end=1500
+  _globals['_ACTREPLY_TIMINGMSENTRY']._serialized_start=1438
+  _globals['_ACTREPLY_TIMINGMSENTRY']._serialized_end=1485
+  _globals['_CLOSESESSIONREQUEST']._serialized_start=1502
+  _globals['_CLOSESESSIONREQUEST']._serialized_end=1543
+  _globals['_CLOSESESSIONREPLY']._serialized_start=1545
+  _globals['_CLOSESESSIONREPLY']._serialized_end=1564
+  _globals['_POLICYSERVICE']._serialized_start=1567
+  _globals['_POLICYSERVICE']._serialized_end=2021
 # @@protoc_insertion_point(module_scope)

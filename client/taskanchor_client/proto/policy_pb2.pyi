@@ -46,7 +46,7 @@ class GetMetadataRequest(_message.Message):
     def __init__(self) -> None: ...
 
 class Metadata(_message.Message):
-    __slots__ = ("model_name", "model_version", "variant", "trained", "description", "action_dim", "state_dim", "prediction_horizon", "execution_horizon", "replanning_horizon", "cameras", "instructions", "protocol_version")
+    __slots__ = ("model_name", "model_version", "variant", "trained", "description", "action_dim", "state_dim", "prediction_horizon", "execution_horizon", "replanning_horizon", "cameras", "instructions", "protocol_version", "policies")
     MODEL_NAME_FIELD_NUMBER: _ClassVar[int]
     MODEL_VERSION_FIELD_NUMBER: _ClassVar[int]
     VARIANT_FIELD_NUMBER: _ClassVar[int]
@@ -60,6 +60,7 @@ class Metadata(_message.Message):
     CAMERAS_FIELD_NUMBER: _ClassVar[int]
     INSTRUCTIONS_FIELD_NUMBER: _ClassVar[int]
     PROTOCOL_VERSION_FIELD_NUMBER: _ClassVar[int]
+    POLICIES_FIELD_NUMBER: _ClassVar[int]
     model_name: str
     model_version: str
     variant: str
@@ -73,7 +74,22 @@ class Metadata(_message.Message):
     cameras: _containers.RepeatedCompositeFieldContainer[Camera]
     instructions: _containers.RepeatedScalarFieldContainer[str]
     protocol_version: str
-    def __init__(self, model_name: _Optional[str] = ..., model_version: _Optional[str] = ..., variant: _Optional[str] = ..., trained: _Optional[bool] = ..., description: _Optional[str] = ..., action_dim: _Optional[int] = ..., state_dim: _Optional[int] = ..., prediction_horizon: _Optional[int] = ..., execution_horizon: _Optional[int] = ..., replanning_horizon: _Optional[int] = ..., cameras: _Optional[_Iterable[_Union[Camera, _Mapping]]] = ..., instructions: _Optional[_Iterable[str]] = ..., protocol_version: _Optional[str] = ...) -> None: ...
+    policies: _containers.RepeatedCompositeFieldContainer[PolicyEntry]
+    def __init__(self, model_name: _Optional[str] = ..., model_version: _Optional[str] = ..., variant: _Optional[str] = ..., trained: _Optional[bool] = ..., description: _Optional[str] = ..., action_dim: _Optional[int] = ..., state_dim: _Optional[int] = ..., prediction_horizon: _Optional[int] = ..., execution_horizon: _Optional[int] = ..., replanning_horizon: _Optional[int] = ..., cameras: _Optional[_Iterable[_Union[Camera, _Mapping]]] = ..., instructions: _Optional[_Iterable[str]] = ..., protocol_version: _Optional[str] = ..., policies: _Optional[_Iterable[_Union[PolicyEntry, _Mapping]]] = ...) -> None: ...
+
+class PolicyEntry(_message.Message):
+    __slots__ = ("name", "variant", "trained", "description", "instructions")
+    NAME_FIELD_NUMBER: _ClassVar[int]
+    VARIANT_FIELD_NUMBER: _ClassVar[int]
+    TRAINED_FIELD_NUMBER: _ClassVar[int]
+    DESCRIPTION_FIELD_NUMBER: _ClassVar[int]
+    INSTRUCTIONS_FIELD_NUMBER: _ClassVar[int]
+    name: str
+    variant: str
+    trained: bool
+    description: str
+    instructions: _containers.RepeatedScalarFieldContainer[str]
+    def __init__(self, name: _Optional[str] = ..., variant: _Optional[str] = ..., trained: _Optional[bool] = ..., description: _Optional[str] = ..., instructions: _Optional[_Iterable[str]] = ...) -> None: ...
 
 class CreateSessionRequest(_message.Message):
     __slots__ = ("instruction", "seed")

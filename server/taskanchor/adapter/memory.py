@@ -220,13 +220,13 @@ class SumsBatch:
 
 
 def _checked_metadata(blob: bytes) -> dict[str, str]:
-    meta = _safetensors_metadata(blob)
+    meta = safetensors_metadata(blob)
     if meta.get("format") != str(MEMORY_FORMAT_VERSION):
         raise ValueError(f"unsupported memory format {meta.get('format')!r}")
     return meta
 
 
-def _safetensors_metadata(blob: bytes) -> dict[str, str]:
+def safetensors_metadata(blob: bytes) -> dict[str, str]:
     if len(blob) < 8:
         raise ValueError("memory blob is truncated")
     header_len = int.from_bytes(blob[:8], "little")

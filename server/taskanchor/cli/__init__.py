@@ -8,9 +8,9 @@ import sys
 from collections.abc import Sequence
 
 from taskanchor import __version__
-from taskanchor.cli import adapter_info, serve
+from taskanchor.cli import adapter_info, policy_set, serve
 
-COMMANDS = (adapter_info, serve)
+COMMANDS = (adapter_info, policy_set, serve)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -47,7 +47,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     _option(
-        parser, "--checkpoint", "default", "'default' (the shipped policy) or a checkpoint folder"
+        parser,
+        "--checkpoint",
+        "default",
+        "'default' (the shipped policy), a checkpoint folder, or a policy set's folder (one "
+        "checkpoint per instruction: taskanchor policy-set)",
     )
     _option(
         parser,

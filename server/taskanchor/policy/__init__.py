@@ -12,11 +12,13 @@ from taskanchor.policy.interface import (
     CameraSpec,
     MemoryCodec,
     Policy,
+    PolicyEntry,
     PolicyInput,
     PolicyMetadata,
     PolicyOutput,
     step_noise_seed,
 )
+from taskanchor.policy.routed import RoutedMemory, RoutedPolicy, write_policy_set
 from taskanchor.policy.variants import Variant
 from taskanchor.policy.vla_policy import VLAPolicy
 
@@ -25,9 +27,12 @@ __all__ = [
     "CheckpointError",
     "MemoryCodec",
     "Policy",
+    "PolicyEntry",
     "PolicyInput",
     "PolicyMetadata",
     "PolicyOutput",
+    "RoutedMemory",
+    "RoutedPolicy",
     "VLAPolicy",
     "Variant",
     "build_policy",
@@ -36,4 +41,5 @@ __all__ = [
     "save_checkpoint",
     "small_adapter_config",
     "step_noise_seed",
+    "write_policy_set",
 ]

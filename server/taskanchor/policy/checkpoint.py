@@ -24,6 +24,7 @@ from taskanchor.adapter import AdapterConfig, TaskAnchorAdapter, small
 from taskanchor.backbone import BackboneConfig, SmallVLA
 from taskanchor.policy.interface import EXECUTION, CameraSpec, PolicyMetadata
 from taskanchor.policy.plugin import plugin_policy
+from taskanchor.policy.routed import RoutedPolicy, is_policy_set, read_policy_set
 from taskanchor.policy.variants import Variant
 from taskanchor.policy.vla_policy import VLAPolicy
 
@@ -202,10 +203,18 @@ def load_policy(
     checkpoint: str | Path = "default",
     memory_path: str = "serving",
     device: str = "cpu",
-) -> VLAPolicy:
-    """`"default"`: the shipped policy (random weights if none is installed); else a folder."""
+) -> VLAPolicy | RoutedPolicy:
+    """`"default"`: the shipped policy (random weights if none is installed); else a checkpoint
+    folder, or a policy set's (routed.py: one checkpoint per instruction)."""
     if str(checkpoint) == "default":
-        if (DEFAULT_DIR / CONFIG_FILE).is_file():
-            return load_checkpoint(DEFAULT_DIR, memory_path, device)
-        return random_default_policy(memory_path=memory_path, device=device)
+        checkpoint = DEFAULT_DIR
+        if not ((DEFAULT_DIR / CONFIG_FILE).is_file() or is_policy_set(DEFAULT_DIR)):
+            return random_default_policy(memory_path=memory_path, device=device)
+    if is_policy_set(checkpoint):
+        try:
+            members = read_policy_set(checkpoint)
+            policies = {n: load_checkpoint(d, memory_path, device) for n, d in members.items()}
+            return RoutedPolicy(policies)
+        except ValueError as error:  # CheckpointError included
+            raise CheckpointError(f"{checkpoint}: {error}") from None
     return load_checkpoint(Path(checkpoint), memory_path, device)

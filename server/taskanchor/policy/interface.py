@@ -29,6 +29,17 @@ class CameraSpec:
 
 
 @dataclass(frozen=True)
+class PolicyEntry:
+    """One policy of a set that routes each session by its instruction (routed.py)."""
+
+    name: str
+    variant: str
+    trained: bool
+    description: str
+    instructions: tuple[str, ...]
+
+
+@dataclass(frozen=True)
 class PolicyMetadata:
     model_name: str
     model_version: str
@@ -43,11 +54,15 @@ class PolicyMetadata:
     cameras: tuple[CameraSpec, ...]
     instructions: tuple[str, ...]
     protocol_version: str = PROTOCOL_VERSION
+    policies: tuple[PolicyEntry, ...] = ()  # a policy set's members; empty for one policy
 
     def to_dict(self) -> dict[str, Any]:
         data = dataclasses.asdict(self)
         data["cameras"] = [dataclasses.asdict(c) for c in self.cameras]
         data["instructions"] = list(self.instructions)
+        data["policies"] = [
+            dataclasses.asdict(p) | {"instructions": list(p.instructions)} for p in self.policies
+        ]
         return data
 
 

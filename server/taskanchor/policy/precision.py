@@ -13,6 +13,7 @@ import torch
 from torch import nn
 from torch.ao.quantization import quantize_dynamic
 
+from taskanchor.policy.routed import RoutedPolicy
 from taskanchor.policy.vla_policy import VLAPolicy
 
 PRECISIONS = ("fp32", "bf16", "int8")
@@ -50,8 +51,13 @@ def autocast(precision: str, device: torch.device) -> Iterator[None]:
         yield
 
 
-def with_precision(policy: VLAPolicy, precision: str) -> VLAPolicy:
-    """The policy computing at `precision` (changed in place; fp32 leaves it as it is)."""
+def with_precision(policy: VLAPolicy | RoutedPolicy, precision: str) -> VLAPolicy | RoutedPolicy:
+    """The policy computing at `precision` (changed in place; fp32 leaves it as it is); a policy
+    set's every member."""
+    if isinstance(policy, RoutedPolicy):
+        for member in policy.members.values():
+            with_precision(member, precision)
+        return policy
     prepare(policy, precision, policy.device)
     if precision == "bf16":
         policy.autocast_dtype = torch.bfloat16

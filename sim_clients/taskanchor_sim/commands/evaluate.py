@@ -199,6 +199,11 @@ def _evaluate_in_process(args: argparse.Namespace) -> int:
         proprioception = proprioception_for(policy.metadata.state_dim)
     except ValueError as error:
         raise UsageError(f"checkpoint {args.checkpoint!r}: {error}") from error
+    for task in args.tasks:  # a policy set takes only its members' instructions
+        try:
+            policy.check_instruction(TASKS[task].instruction)
+        except ValueError as error:
+            raise UsageError(f"checkpoint {args.checkpoint!r} cannot run {task}: {error}") from None
     jobs = plan_jobs(args.tasks, args.episodes, args.seed_start, args.video_episodes)
     runs = run_jobs(jobs, in_process_opener(policy), protocol, proprioception=proprioception)
     outcomes, wall_s = collect(runs, len(jobs), progress=True)

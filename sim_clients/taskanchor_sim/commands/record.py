@@ -379,32 +379,26 @@ def _load_policy(args: argparse.Namespace) -> Any:
 
 def _policy_episode(policy: Any, env: TaskEnv, seed: int, setup: _PolicySetup) -> ExpertEpisode:
     """One episode the policy drives from start to end, every frame labelled by the expert."""
-    from taskanchor.policy import PolicyInput, step_noise_seed
+    from taskanchor_sim.evaluation.inprocess import InProcessSession
 
     task = env.task
-    memory = policy.new_memory()
-    step = 0
+    truth = setup.coordinate == "truth"  # drive() is called in the state the env is in now
+    session = InProcessSession(
+        policy,
+        task.instruction,
+        seed,
+        prompt_coordinate=(lambda: env.milestone / task.num_milestones) if truth else None,
+    )
 
     def drive(observation: dict[str, Any]) -> np.ndarray:
-        nonlocal memory, step
-        request = PolicyInput(
-            images=observation["images"],
-            state=np.asarray(observation["state"], np.float32),
-            instruction=task.instruction,
-            memory=memory,
-            noise_seed=step_noise_seed(seed, step),
-        )
-        if setup.coordinate == "truth":  # the state drive() sees is the one the env is in now
-            (out,) = policy.act_batch(
-                [request], prompt_coordinates=[env.milestone / task.num_milestones]
-            )
-        else:
-            (out,) = policy.act_batch([request])
-        memory = out.memory
-        step += 1
-        return out.actions[: setup.execute]
+        return session.act(observation).actions[: setup.execute]
 
-    return run_handover_episode(task.name, seed, drive, handover=_NEVER, env=env, from_start=True)
+    try:
+        return run_handover_episode(
+            task.name, seed, drive, handover=_NEVER, env=env, from_start=True
+        )
+    finally:
+        session.close()
 
 
 def _positive(text: str) -> int:

@@ -2,13 +2,14 @@
 
 An `InProcessSession` numbers its steps, holds the episode's memory and derives each step's
 sampling noise exactly as the server's sessions do, so an in-process episode and the same
-episode over HTTP or gRPC produce the same actions.
+episode over HTTP or gRPC produce the same actions. With `prompt_coordinate` the prompt carries
+that coordinate instead of the policy's own (an oracle: `record --coordinate truth`).
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from typing import Any
 
@@ -28,8 +29,15 @@ def execution_protocol(policy: Policy) -> ExecutionProtocol:
 
 
 class InProcessSession:
-    def __init__(self, policy: Policy, instruction: str, seed: int) -> None:
+    def __init__(
+        self,
+        policy: Policy,
+        instruction: str,
+        seed: int,
+        prompt_coordinate: Callable[[], float] | None = None,
+    ) -> None:
         self.policy, self.instruction, self.seed = policy, instruction, seed
+        self.prompt_coordinate = prompt_coordinate  # called at each step, before the forward
         self.memory = policy.new_memory()
         self.next_step = 0
 
@@ -42,7 +50,10 @@ class InProcessSession:
             memory=self.memory,
             noise_seed=step_noise_seed(self.seed, self.next_step),
         )
-        (out,) = self.policy.act_batch([request])
+        if self.prompt_coordinate is None:
+            (out,) = self.policy.act_batch([request])
+        else:  # VLAPolicy.act_batch's intervention argument
+            (out,) = self.policy.act_batch([request], [self.prompt_coordinate()])  # type: ignore[call-arg]
         self.memory = out.memory
         step, self.next_step = self.next_step, self.next_step + 1
         return ActResult(

@@ -57,6 +57,16 @@ def metadata_to_proto(metadata: PolicyMetadata) -> policy_pb2.Metadata:
         ],
         instructions=list(metadata.instructions),
         protocol_version=metadata.protocol_version,
+        policies=[
+            policy_pb2.PolicyEntry(
+                name=p.name,
+                variant=p.variant,
+                trained=p.trained,
+                description=p.description,
+                instructions=list(p.instructions),
+            )
+            for p in metadata.policies
+        ],
     )
 
 

@@ -37,10 +37,21 @@ class Camera(BaseModel):
     width: int
 
 
+class PolicyEntry(BaseModel):
+    name: str
+    variant: str
+    trained: bool
+    description: str
+    instructions: list[str] = Field(description="the instructions routed to this policy")
+
+
 class Metadata(BaseModel):
     model_name: str
     model_version: str
-    variant: str = Field(description="reactive | taskanchor | coord-only | visual-only")
+    variant: str = Field(
+        description="reactive | taskanchor | coord-only | visual-only (mixed: a policy set's "
+        "members differ)"
+    )
     trained: bool = Field(description="false: randomly initialised weights")
     description: str
     action_dim: int
@@ -51,6 +62,10 @@ class Metadata(BaseModel):
     cameras: list[Camera] = Field(description="the images every observation must carry")
     instructions: list[str] = Field(description="instructions the model was trained on")
     protocol_version: str
+    policies: list[PolicyEntry] = Field(
+        description="a policy set's members, each session routed to the one that lists its "
+        "instruction; empty for a server of one policy"
+    )
 
 
 class CreateSessionRequest(BaseModel):
