@@ -93,10 +93,11 @@ def test_a_memory_keeps_its_policy_through_bytes_and_logged_frames(policy_set):
             frames.append(out.frame)
     rebuilt = routed.fold_frames(routed.memory_from_bytes(snapshot), frames)
     assert rebuilt.route == "stack" and rebuilt.inner.frames == memory.inner.frames == 4
-    np.testing.assert_array_equal(rebuilt.inner.s1.numpy(), memory.inner.s1.numpy())
+    # folded in one batch, stepped one frame at a time: equal to float32 rounding
+    np.testing.assert_allclose(rebuilt.inner.s1.numpy(), memory.inner.s1.numpy(), rtol=1e-5)
     (a,) = routed.act_batch([_request(STACK, rebuilt, 4, np.random.default_rng(2))])
     (b,) = routed.act_batch([_request(STACK, memory, 4, np.random.default_rng(2))])
-    np.testing.assert_array_equal(a.actions, b.actions)
+    np.testing.assert_allclose(a.actions, b.actions, rtol=1e-4, atol=1e-5)
 
 
 def test_sets_that_cannot_route_are_refused(policy_set, tmp_path):
