@@ -76,16 +76,13 @@ default-policy: $(DEV_STAMP)
 
 # The one-task gate's pilot (docs/experiments.md): LiftThreeTimes' clean, DART-noised and
 # blind-lift demonstrations; stage 1 on the first two, stage 2 on the clean and the blind-lift
-# ones; then the milestone counter (docs/method.md section 2), fitted on those and on the
-# policy's own episodes: first under the true coordinate, then (one DAgger round) under a first
-# counter's count; then 50 held-out seeds (the selection range is 30000-30049, the suite's
-# 10000-10049; the policy's own episodes take 20000-21149).
+# ones; then the milestone counter (docs/method.md section 2), fitted on those and on 150 of the
+# policy's own episodes under the true coordinate; then 50 held-out seeds (the selection range
+# is 30000-30049, the suite's 10000-10049, the policy's own episodes 20000-20149).
 GATE ?= runs/gate
-GATE_SEEDS ?= 40000
+GATE_SEEDS ?= 50000
 GATE_RECORD = $(BIN)/taskanchor-sim record --task LiftThreeTimes --episodes 150 \
 	--proprioception pose+motion
-GATE_COUNTER = $(BIN)/taskanchor-train --recipe one-task --counter-from $(GATE)/taskanchor \
-	--data $(GATE)/demos --data $(GATE)/misses --data $(GATE)/truth --threads 2
 
 .PHONY: gate-demos gate
 
@@ -101,10 +98,9 @@ gate: $(DEV_STAMP)
 		--pretrained $(GATE)/base/stage1 --out $(GATE)/taskanchor --threads 2
 	$(GATE_RECORD) --driver policy --checkpoint $(GATE)/taskanchor --coordinate truth \
 		--seed-start 20000 --threads 2 --out $(GATE)/truth
-	$(GATE_COUNTER) --out $(GATE)/counted-first
-	$(GATE_RECORD) --driver policy --checkpoint $(GATE)/counted-first \
-		--seed-start 21000 --threads 2 --out $(GATE)/dagger
-	$(GATE_COUNTER) --data $(GATE)/dagger --out $(GATE)/counted
+	$(BIN)/taskanchor-train --recipe one-task --counter-from $(GATE)/taskanchor \
+		--data $(GATE)/demos --data $(GATE)/misses --data $(GATE)/truth --out $(GATE)/counted \
+		--threads 2
 	$(BIN)/taskanchor-sim eval --checkpoint $(GATE)/counted --task LiftThreeTimes \
 		--episodes 50 --seed-start $(GATE_SEEDS) --threads 2 --out $(GATE)/eval
 
