@@ -6,16 +6,9 @@ from __future__ import annotations
 import argparse
 from collections.abc import Sequence
 
-from taskanchor_sim.commands import (
-    evaluate,
-    expert,
-    list_tasks,
-    record,
-    record_recovery,
-    render,
-)
+from taskanchor_sim.commands import evaluate, expert, list_tasks, record, render
 
-COMMANDS = (list_tasks, expert, record, record_recovery, render, evaluate)
+COMMANDS = (list_tasks, expert, record, render, evaluate)
 
 
 def build_parser() -> argparse.ArgumentParser:

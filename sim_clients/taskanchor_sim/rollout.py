@@ -22,8 +22,10 @@ whose labels are the corrections to learn.
 `run_present_only_episode` runs the present-only expert (no memory) the same way, noise-free.
 
 `run_handover_episode` lets another policy drive first and hands over to the expert at a given
-step (the expert follows the episode from the start, so it knows which stages are done): the
-frames from the handover on are a demonstration of recovering from where that policy went.
+step (the expert follows the episode from the start, so it knows which stages are done): every
+frame carries the expert's label, the policy's steps marked off its plan, and the frames from
+the handover on are a demonstration of recovering from where that policy went. `handover_step`
+draws an episode's handover from its seed.
 """
 
 from __future__ import annotations
@@ -42,6 +44,7 @@ from taskanchor_sim.tasks import TASKS
 
 YAW_NOISE_PER_METRE = 5.0  # 1 cm of position noise comes with 0.05 rad of yaw noise
 _NOISE_STREAM = 7  # separates the noise generator from the episode's own seed stream
+_HANDOVER_STREAM = 11  # separates the handover draws from the episode's own seed streams
 
 
 @dataclass(frozen=True)
@@ -134,17 +137,16 @@ def run_handover_episode(
     image_size: int = 96,
     *,
     env: TaskEnv | None = None,
-    from_start: bool = False,
 ) -> ExpertEpisode:
-    """`policy` drives for the first `handover` steps, then the expert; frames from the handover on
-    (`from_start`: every frame, so the policy's own steps carry the expert's labels: DAgger).
+    """`policy` drives for the first `handover` steps, then the expert; every frame is written,
+    the policy's own steps labelled with the expert's action there (DAgger).
 
     `policy(observation)` returns the next actions to execute (a chunk's executed prefix); it is
     called again when they have run. The expert is consulted at every step from the start, so
     its program follows what the policy did (a stage the policy completed is skipped, an object
     it dropped is picked again); its action is every frame's label, and the policy's steps are
     off its plan (`on_plan` False). The result is the whole episode's, so a failure before or
-    after the handover counts.
+    after the handover counts; a handover past the horizon lets the policy drive it all.
     """
     if handover < 0:
         raise ValueError(f"handover must be >= 0, got {handover}")
@@ -163,8 +165,16 @@ def run_handover_episode(
             queued.extend(np.asarray(policy(observation), dtype=np.float32))
         return queued.pop(0)
 
-    record_from = 0 if from_start else handover
-    return _episode(task, seed, env, obs, info, expert.act, execute, record_from=record_from)
+    return _episode(task, seed, env, obs, info, expert.act, execute)
+
+
+def handover_step(seed: int, max_calls: int, execute: int) -> int:
+    """The episode's handover: 1..max_calls (uniform) executed chunks of `execute` actions,
+    drawn from its seed so that the same seeds hand over at the same steps."""
+    if max_calls < 1:
+        raise ValueError(f"max_calls must be >= 1, got {max_calls}")
+    calls = np.random.default_rng([seed, _HANDOVER_STREAM]).integers(1, max_calls + 1)
+    return int(calls) * execute
 
 
 def _reset(
@@ -195,32 +205,30 @@ def _episode(
     info: dict[str, Any],
     act: Callable[[], np.ndarray],
     execute: Callable[[np.ndarray, dict[str, Any]], np.ndarray],
-    record_from: int = 0,
     on_plan: Callable[[np.ndarray, np.ndarray], bool] = _same,
 ) -> ExpertEpisode:
-    """Step until the episode ends; each frame from step `record_from` on: the observation, the
-    clean action (the label), the labels of the observation. `execute(action, observation)`
-    returns what is sent to the env; `on_plan(label, executed)` whether the arm followed the
-    label (default: the executed action is the label)."""
+    """Step until the episode ends; each frame: the observation, the clean action (the label),
+    the labels of the observation. `execute(action, observation)` returns what is sent to the
+    env; `on_plan(label, executed)` whether the arm followed the label (default: the executed
+    action is the label)."""
     frames: list[dict[str, Any]] = []
     steps = 0
     while steps < env.task.horizon:
         action = act()
         executed = execute(action, obs)
-        if steps >= record_from:
-            frames.append(
-                {
-                    "images": obs["images"],
-                    "state": obs["state"],
-                    "action": action,
-                    "milestone": info["milestone"],
-                    "num_milestones": info["num_milestones"],
-                    "coordinate": info["milestone"] / info["num_milestones"],
-                    "success": info["success"],
-                    "objects": env.objects(),
-                    "on_plan": on_plan(action, executed),
-                }
-            )
+        frames.append(
+            {
+                "images": obs["images"],
+                "state": obs["state"],
+                "action": action,
+                "milestone": info["milestone"],
+                "num_milestones": info["num_milestones"],
+                "coordinate": info["milestone"] / info["num_milestones"],
+                "success": info["success"],
+                "objects": env.objects(),
+                "on_plan": on_plan(action, executed),
+            }
+        )
         obs, _, terminated, truncated, info = env.step(executed)
         steps += 1
         if terminated or truncated:

@@ -1,5 +1,6 @@
 """`taskanchor-sim record --driver policy`: a checkpoint drives whole episodes, the scripted expert
-labels every frame (DAgger-style data), every episode is written."""
+labels every frame (DAgger-style data), every episode is written; with `--handover-calls` the
+policy drives the first chunks only, the expert finishes, and the successes are written."""
 
 from __future__ import annotations
 
@@ -7,6 +8,8 @@ import contextlib
 import dataclasses
 import io
 import json
+import re
+from collections import Counter
 
 import numpy as np
 import pytest
@@ -15,11 +18,14 @@ from support.tiny_policy import save_tiny_checkpoint
 from taskanchor_data import LeRobotDataset
 from taskanchor_sim.cli import main
 from taskanchor_sim.experts import make_expert
-from taskanchor_sim.rollout import make_env, run_expert_episode
+from taskanchor_sim.rollout import handover_step, make_env, run_expert_episode
 from taskanchor_sim.tasks import TASKS
+from taskanchor_train.data import load_demos
 
 TASK = "LiftThreeTimes"  # the tiny random policy never finishes it: whole 400-step episodes
 SIZE = 32  # the tiny checkpoint's cameras, and so the env's
+EXECUTE = 4  # the tiny checkpoint's execution horizon: actions run per call
+CUED = ("ObserveAndPick", "CuedMatching")  # a cue shown from the first step: moving fails them
 
 
 def _argv(checkpoint, out, *extra):
@@ -30,7 +36,7 @@ def _argv(checkpoint, out, *extra):
 @pytest.fixture(scope="module")
 def checkpoint(tmp_path_factory):
     return save_tiny_checkpoint(
-        tmp_path_factory.mktemp("tiny") / "ck", image_size=SIZE, horizon=8, replanning=4
+        tmp_path_factory.mktemp("tiny") / "ck", image_size=SIZE, horizon=8, replanning=EXECUTE
     )
 
 
@@ -42,6 +48,25 @@ def recorded(checkpoint, tmp_path_factory):
     with contextlib.redirect_stderr(stderr):
         assert main(_argv(checkpoint, out, "--coordinate", "truth")) == 0
     return out, stderr.getvalue()
+
+
+@pytest.fixture(scope="module")
+def handed_over(checkpoint, tmp_path_factory):
+    """Two episodes of every task, the tiny policy driving 1..3 calls, then the expert;
+    (dataset folder, stderr)."""
+    out = tmp_path_factory.mktemp("handover") / "ds"
+    stderr = io.StringIO()
+    with contextlib.redirect_stderr(stderr):
+        assert main(_argv(checkpoint, out, "--task", "all", "--handover-calls", "3")) == 0
+    return out, stderr.getvalue()
+
+
+def _lifts(out):
+    """The LiftThreeTimes episodes of a dataset, by seed (the expert completes both here)."""
+    episodes = LeRobotDataset(out).episodes(progress=False)
+    lifts = [e for e in episodes if e.task == TASKS[TASK].instruction]
+    assert len(lifts) == 2
+    return enumerate(lifts)
 
 
 def test_the_policys_episodes_are_written_whole_with_the_experts_labels(recorded):
@@ -78,6 +103,57 @@ def test_the_same_command_writes_the_same_episodes(recorded, checkpoint, tmp_pat
         assert np.array_equal(a.action, b.action)  # and the expert gave the same labels
         assert np.array_equal(a.milestone, b.milestone)
         assert np.array_equal(a.images["main"], b.images["main"])
+
+
+def test_after_a_handover_only_the_episodes_that_succeeded_are_written(handed_over):
+    out, stderr = handed_over
+    episodes = list(LeRobotDataset(out).episodes(progress=False))
+    assert all(episode.success for episode in episodes)
+    said = {m[0]: int(m[1]) for m in re.findall(r"  (\w+): (\d+) of 2 episodes", stderr)}
+    assert set(said) == set(TASKS) and 0 < sum(said.values()) < 2 * len(TASKS)
+    written = Counter(episode.task for episode in episodes)
+    assert written == {TASKS[name].instruction: n for name, n in said.items() if n}
+    for name in CUED:  # the policy moved while the cue was shown: nothing left to recover
+        assert f"{name}: 0 of 2 episodes (0%) succeeded; 2 failed, left out" in stderr
+    assert f"wrote {len(episodes)} episodes" in stderr
+
+
+def test_the_policy_drives_until_the_seeds_handover_then_the_expert(handed_over):
+    spec = TASKS[TASK]
+    for seed, episode in _lifts(handed_over[0]):
+        handover = handover_step(seed, 3, EXECUTE)
+        assert episode.on_plan.tolist() == [False] * handover + [True] * (
+            episode.num_frames - handover
+        )  # the policy's steps off the expert's plan, the expert's own on it
+        # written from the first step, labelled by the expert there
+        first = run_expert_episode(TASK, seed, image_size=SIZE).frames[0]["action"]
+        np.testing.assert_allclose(episode.action[0], first, atol=1e-6)
+        assert set(episode.milestone) == set(range(spec.num_milestones))  # the true progress
+        np.testing.assert_allclose(
+            episode.coordinate, episode.milestone / spec.num_milestones, atol=1e-6
+        )
+    assert handover_step(0, 3, EXECUTE) != handover_step(1, 3, EXECUTE)  # two seeds, two steps
+
+
+def test_training_learns_actions_only_from_the_chunks_after_the_handover(handed_over):
+    """Stage 1 reads the dataset; the action loss skips every chunk holding a policy's step."""
+    out = handed_over[0]
+    data = load_demos(out, ("main", "wrist"), horizon=8, frame_stride=1, progress=False)
+    assert data.num_episodes == LeRobotDataset(out).num_episodes
+    index = {t: i for i, t in enumerate(data.instructions)}
+    lifts = np.flatnonzero(data.episode_task == index[TASKS[TASK].instruction])
+    for (seed, episode), e in zip(_lifts(out), lifts, strict=True):
+        frames = np.arange(data.offsets[e], data.offsets[e + 1])
+        learnt = np.arange(handover_step(seed, 3, EXECUTE), episode.num_frames)
+        np.testing.assert_array_equal(data.planned(frames), learnt)
+
+
+def test_a_handover_run_whose_every_episode_failed_writes_nothing(checkpoint, tmp_path):
+    out = tmp_path / "ds"
+    argv = _argv(checkpoint, out, "--task", CUED[0], "--handover-calls", "1")
+    with pytest.raises(SystemExit, match="every episode failed, so none was written"):
+        main(argv)
+    assert not (out / "meta" / "info.json").exists()
 
 
 @pytest.mark.parametrize(("coordinate", "truth"), [("truth", True), ("own", False), (None, False)])
@@ -163,6 +239,8 @@ def test_a_policy_of_the_motion_state_records_it_without_being_told(tmp_path):
         (["--coordinate", "truth"], "--coordinate is an option of --driver policy"),
         (["--execute", "2"], "--execute is an option of --driver policy"),
         (["--threads", "1"], "--threads is an option of --driver policy"),
+        (["--handover-calls", "2"], "--handover-calls is an option of --driver policy"),
+        (["--driver", "policy", "--checkpoint", "CK", "--task", "Juggle"], "unknown task 'Juggle'"),
         (["--driver", "policy", "--checkpoint", "CK", "--misses", "0.5"], "--misses is an option"),
         (["--driver", "policy", "--checkpoint", "CK", "--action-noise", "0.01"], "--action-noise"),
         (["--driver", "policy", "--checkpoint", "CK", "--workers", "2"], "--workers must be 1"),
@@ -181,4 +259,14 @@ def test_options_that_do_not_go_together_are_refused(checkpoint, tmp_path, extra
     argv = ["record", "--task", TASK, "--episodes", "1", "--out", str(tmp_path / "x"), *extra]
     with pytest.raises(SystemExit, match=message):
         main(argv)
+    assert not (tmp_path / "x").exists()
+
+
+def test_a_handover_before_any_call_is_a_usage_error(tmp_path, capsys):
+    argv = ["record", "--driver", "policy", "--checkpoint", "default", "--task", TASK]
+    argv += ["--episodes", "1", "--handover-calls", "0", "--out", str(tmp_path / "x")]
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv)
+    assert exit_info.value.code == 2
+    assert "--handover-calls: must be >= 1, got 0" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()

@@ -16,13 +16,17 @@ drives every episode from its first step to its end: it is called every `--execu
 default its checkpoint's execution horizon) and that prefix of its chunk is executed, with a
 fresh memory per episode and the serving path's noise seeds (`step_noise_seed(seed, call)`),
 while the scripted expert follows the episode and labels every frame with its action there and
-the task's true milestone (`run_handover_episode` with no handover, `from_start`). Every episode
-is written, successes and failures alike (`success` says which), and the policy's success rate
-on those seeds is printed. The policy's steps are off the expert's plan (`annotation.on_plan`
-False). `--coordinate truth` puts the true coordinate m / M of the current state into the
-policy's prompt in place of its own: the policy acts as if it knew the task state. The
-checkpoint's camera size and state width are the `--image-size` and `--proprioception` (another
-one given is refused); one process only.
+the task's true milestone (`run_handover_episode` with no handover). Every episode is written,
+successes and failures alike (`success` says which), and the policy's success rate on those
+seeds is printed. The policy's steps are off the expert's plan (`annotation.on_plan` False).
+With `--handover-calls N` the policy drives only the first 1..N executed chunks (drawn from the
+episode's seed, `handover_step`) and the expert finishes the episode from where the policy left
+it: every frame is written as before, the expert's own steps on its plan, and only the episodes
+that end in success are kept (a failure before or after the handover is left out and counted).
+`--coordinate truth` puts the true coordinate m / M of the current state into the policy's
+prompt in place of its own: the policy acts as if it knew the task state. The checkpoint's
+camera size and state width are the `--image-size` and `--proprioception` (another one given is
+refused); one process only.
 
 Cameras are stored as lossless PNG frames inside data/*.parquet, or with `--video` as H.264
 mp4 files under videos/ (LeRobot's video-backed layout: far smaller, lossy by a few intensity
@@ -53,7 +57,13 @@ from taskanchor_sim.env import (
     proprioception_for,
 )
 from taskanchor_sim.experts import MISS_TASKS
-from taskanchor_sim.rollout import ExpertEpisode, make_env, run_expert_episode, run_handover_episode
+from taskanchor_sim.rollout import (
+    ExpertEpisode,
+    handover_step,
+    make_env,
+    run_expert_episode,
+    run_handover_episode,
+)
 from taskanchor_sim.tasks import TASKS
 
 PROG = "taskanchor-sim record"
@@ -143,6 +153,15 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         ),
     )
     parser.add_argument(
+        "--handover-calls",
+        type=_positive,
+        metavar="N",
+        help=(
+            "with --driver policy: the policy runs 1..N executed chunks (drawn from each "
+            "episode's seed), then the expert finishes the episode; only successes are written"
+        ),
+    )
+    parser.add_argument(
         "--threads", type=_positive, help="with --driver policy: torch threads (default: torch's)"
     )
     parser.set_defaults(func=run)
@@ -155,10 +174,11 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit(f"unknown task {unknown[0]!r}; choose from: all, {', '.join(TASKS)}")
     if args.driver == "policy":
         return _record_policy(args, names)
-    for option in ("checkpoint", "coordinate", "execute", "threads"):
+    for option in ("checkpoint", "coordinate", "execute", "handover_calls", "threads"):
         if getattr(args, option) is not None:
+            flag = "--" + option.replace("_", "-")
             raise SystemExit(
-                f"{PROG}: --{option} is an option of --driver policy; the expert drives here"
+                f"{PROG}: {flag} is an option of --driver policy; the expert drives here"
             )
     if args.misses > 0:
         without = [n for n in names if n not in MISS_TASKS]
@@ -245,7 +265,8 @@ def _rollout(
 
 
 def _record_policy(args: argparse.Namespace, names: list[str]) -> int:
-    """A checkpoint drives every episode in this process; the expert labels; all are written."""
+    """A checkpoint drives every episode in this process (up to its handover, if any), the expert
+    labels every frame; all are written, or after a handover the successes."""
     if args.checkpoint is None:
         raise SystemExit(f"{PROG}: --driver policy needs --checkpoint DIR (or 'default')")
     if args.misses > 0:
@@ -277,28 +298,44 @@ def _record_policy(args: argparse.Namespace, names: list[str]) -> int:
             for name, seed in bar:
                 episode = _policy_episode(policy, envs[name], seed, setup)
                 success = episode.result.success
-                frames = [frame | {"success": success} for frame in episode.frames]
-                writer.add_episode(task=TASKS[name].instruction, frames=frames)
                 succeeded[name] += success
+                if success or setup.handover_calls is None:  # after a handover: successes only
+                    frames = [frame | {"success": success} for frame in episode.frames]
+                    writer.add_episode(task=TASKS[name].instruction, frames=frames)
                 bar.set_postfix(succeeded=sum(succeeded.values()))
+            if setup.handover_calls is not None and not any(succeeded.values()):
+                raise SystemExit(f"{PROG}: every episode failed, so none was written to {args.out}")
     finally:
         for env in envs.values():
             env.close()
+    _report_policy(args, setup, succeeded)
+    return 0
+
+
+def _report_policy(
+    args: argparse.Namespace, setup: _PolicySetup, succeeded: dict[str, int]
+) -> None:
+    """What was written, and how often the episodes succeeded, per task and over all of them."""
+    episodes, total = args.episodes * len(succeeded), sum(succeeded.values())
+    if setup.handover_calls is None:
+        written, driven = episodes, "the policy drove, the expert labelled"
+    else:
+        written = total
+        driven = f"the policy drove 1..{setup.handover_calls} calls, then the expert"
     print(
-        f"wrote {len(jobs)} episodes to {args.out} (the policy drove, the expert labelled; "
-        f"coordinate {setup.coordinate}, {setup.execute} actions per call)",
+        f"wrote {written} episodes to {args.out} ({driven}; coordinate {setup.coordinate}, "
+        f"{setup.execute} actions per call)",
         file=sys.stderr,
     )
     for name, count in succeeded.items():
-        print(
-            f"  {name}: the policy succeeded in {count} of {args.episodes} episodes "
-            f"({count / args.episodes:.0%})",
-            file=sys.stderr,
-        )
-    if len(names) > 1:
-        total = sum(succeeded.values())
-        print(f"  all tasks: {total} of {len(jobs)} ({total / len(jobs):.0%})", file=sys.stderr)
-    return 0
+        share = f"{count} of {args.episodes} episodes ({count / args.episodes:.0%})"
+        if setup.handover_calls is None:
+            print(f"  {name}: the policy succeeded in {share}", file=sys.stderr)
+        else:
+            failed = args.episodes - count
+            print(f"  {name}: {share} succeeded; {failed} failed, left out", file=sys.stderr)
+    if len(succeeded) > 1:
+        print(f"  all tasks: {total} of {episodes} ({total / episodes:.0%})", file=sys.stderr)
 
 
 @dataclass(frozen=True)
@@ -309,6 +346,13 @@ class _PolicySetup:
     image_size: int
     execute: int
     coordinate: str
+    handover_calls: int | None  # None: the policy drives every episode to its end
+
+    def handover(self, seed: int) -> int:
+        """The step at which the expert takes over the episode of `seed`."""
+        if self.handover_calls is None:
+            return _NEVER
+        return handover_step(seed, self.handover_calls, self.execute)
 
     @classmethod
     def of(cls, args: argparse.Namespace, policy: Any, names: list[str]) -> _PolicySetup:
@@ -356,7 +400,7 @@ class _PolicySetup:
                 raise SystemExit(
                     f"{PROG}: {where} cannot take {name}'s instruction: {error}"
                 ) from None
-        return cls(proprioception, image_size, execute, coordinate)
+        return cls(proprioception, image_size, execute, coordinate, args.handover_calls)
 
 
 def _load_policy(args: argparse.Namespace) -> Any:
@@ -378,7 +422,7 @@ def _load_policy(args: argparse.Namespace) -> Any:
 
 
 def _policy_episode(policy: Any, env: TaskEnv, seed: int, setup: _PolicySetup) -> ExpertEpisode:
-    """One episode the policy drives from start to end, every frame labelled by the expert."""
+    """One episode the policy drives up to its handover, every frame labelled by the expert."""
     from taskanchor_sim.evaluation.inprocess import InProcessSession
 
     task = env.task
@@ -394,9 +438,7 @@ def _policy_episode(policy: Any, env: TaskEnv, seed: int, setup: _PolicySetup) -
         return session.act(observation).actions[: setup.execute]
 
     try:
-        return run_handover_episode(
-            task.name, seed, drive, handover=_NEVER, env=env, from_start=True
-        )
+        return run_handover_episode(task.name, seed, drive, setup.handover(seed), env=env)
     finally:
         session.close()
 
