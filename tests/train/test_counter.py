@@ -81,3 +81,23 @@ def test_a_counter_counts_one_task(demos, lifts, tmp_path):
     _, run = lifts
     with pytest.raises(ValueError, match="one task's milestones"):
         fit_counter(run, [demos], tmp_path / "x", _FIT, progress=False)
+
+
+def test_a_counted_multi_task_policy_takes_the_counted_task_alone(demos, lifts, tmp_path):
+    lift_demos, _ = lifts
+    from taskanchor.policy import Variant
+
+    every_task = train(demos, Variant.TASKANCHOR, tmp_path / "run", _BASE, progress=False).out
+    assert len(load_checkpoint(every_task).metadata.instructions) == 8
+    result = fit_counter(every_task, [lift_demos], tmp_path / "counted", _FIT, progress=False)
+    (lift,) = LeRobotDataset(lift_demos).tasks
+    assert result.policy.metadata.instructions == (lift,)
+    assert load_checkpoint(tmp_path / "counted").metadata.instructions == (lift,)
+
+
+def test_a_counter_counts_a_task_its_policy_was_trained_on(lifts, tmp_path):
+    _, run = lifts
+    other = tmp_path / "observe"
+    assert sim(["record", "--task", "ObserveAndPick", "--episodes", "2", "--out", str(other)]) == 0
+    with pytest.raises(ValueError, match="was not trained on the data's task"):
+        fit_counter(run, [other], tmp_path / "x", _FIT, progress=False)

@@ -75,8 +75,12 @@ def fit_counter(
         [load_demos(d, spec.cameras, spec.horizon, stride, progress) for d in data_dirs]
     )
     wall["load_data"] = time.perf_counter() - t
+    milestones = milestones_of(data)
+    (task,) = data.instructions
+    if task not in policy.metadata.instructions:
+        raise ValueError(f"{checkpoint} was not trained on the data's task {task!r}")
     t = time.perf_counter()
-    counted = _with_counter(policy.adapter, config, milestones_of(data))
+    counted = _with_counter(policy.adapter, config, milestones)
     windows = _windows(policy, counted, data, progress)
     wall["encode_features"] = time.perf_counter() - t
     t = time.perf_counter()
@@ -94,8 +98,11 @@ def fit_counter(
     }
     training = {**(record or {}), "counter": summary, "command": " ".join(sys.argv)}
     base = read_config(Path(checkpoint)).get("training", {})
+    # the count is of this task's milestones: the counted policy takes its instruction alone
     policy.metadata = dataclasses.replace(
-        policy.metadata, description=policy.metadata.description + ", milestones counted"
+        policy.metadata,
+        description=policy.metadata.description + ", milestones counted",
+        instructions=(task,),
     )
     save_checkpoint(policy, out, training={**base, "counter_fit": training})
     return CounterResult(policy, Path(out), summary)
