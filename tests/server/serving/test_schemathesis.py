@@ -68,4 +68,4 @@ def test_schemathesis_finds_nothing_in_1000_cases(server, tmp_path):
 @pytest.mark.slow
 @pytest.mark.timeout(1800)
 def test_schemathesis_finds_nothing_in_a_long_run(server, tmp_path):
-    _check(server, tmp_path, max_examples=600, at_least=10_000)
+    _check(server, tmp_path, max_examples=1000, at_least=10_000)
