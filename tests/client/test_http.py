@@ -2,6 +2,7 @@
 
 import contextlib
 import http.server
+import sys
 import threading
 import time
 from typing import ClassVar
@@ -367,8 +368,16 @@ class _SlowOnce(http.server.BaseHTTPRequestHandler):
         pass
 
 
+class _QuietServer(http.server.ThreadingHTTPServer):
+    """Says nothing when the client hangs up first (the timed-out reply's flush)."""
+
+    def handle_error(self, request, client_address):
+        if not isinstance(sys.exc_info()[1], ConnectionError):
+            super().handle_error(request, client_address)
+
+
 def test_real_socket_timeout_is_retried(observation):
-    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), _SlowOnce)
+    server = _QuietServer(("127.0.0.1", 0), _SlowOnce)
     thread = threading.Thread(target=server.serve_forever, daemon=True)
     thread.start()
     try:
