@@ -77,8 +77,9 @@ default-policy: $(DEV_STAMP)
 # The one-task gate's pilot (docs/experiments.md): LiftThreeTimes' clean, DART-noised and
 # blind-lift demonstrations; stage 1 on the first two, stage 2 on the clean and the blind-lift
 # ones; then the milestone counter (docs/method.md section 2), fitted on those and on 150 of the
-# policy's own episodes under the true coordinate; then 50 held-out seeds (the selection range
-# is 30000-30049, the suite's 10000-10049, the policy's own episodes 20000-20149).
+# policy's own episodes under the true coordinate; installed as the shipped `lift-three-times`;
+# then 50 held-out seeds (the selection range is 30000-30049, the suite's 10000-10049, the
+# policy's own episodes 20000-20149).
 GATE ?= runs/gate
 GATE_SEEDS ?= 50000
 GATE_RECORD = $(BIN)/taskanchor-sim record --task LiftThreeTimes --episodes 150 \
@@ -101,6 +102,8 @@ gate: $(DEV_STAMP)
 	$(BIN)/taskanchor-train --recipe one-task --counter-from $(GATE)/taskanchor \
 		--data $(GATE)/demos --data $(GATE)/misses --data $(GATE)/truth --out $(GATE)/counted \
 		--threads 2
+	install -m 644 -D -t server/taskanchor/checkpoints/lift-three-times \
+		$(GATE)/counted/config.json $(GATE)/counted/model.safetensors
 	$(BIN)/taskanchor-sim eval --checkpoint $(GATE)/counted --task LiftThreeTimes \
 		--episodes 50 --seed-start $(GATE_SEEDS) --threads 2 --out $(GATE)/eval
 

@@ -24,8 +24,13 @@ def plot_traces(traces: Sequence[Trace], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    rows = min(len(traces), 2)
     columns = (len(traces) + 1) // 2
-    fig, axes = plt.subplots(2, columns, figsize=(14, 5.5), dpi=100, sharey=True, squeeze=False)
+    fig, axes = plt.subplots(
+        rows, columns, figsize=(14, 2.75 * rows), dpi=100, sharey=True, squeeze=False
+    )
+    for ax in axes.flat[len(traces) :]:  # an odd count leaves one panel empty
+        ax.axis("off")
     for ax, trace in zip(axes.flat, traces, strict=False):
         ax.step(trace.steps, trace.targets, where="post", label="p*")
         ax.plot(trace.steps, trace.predicted, "o-", markersize=3, label="p")

@@ -16,6 +16,7 @@ import numpy as np
 
 from taskanchor.policy import Policy, PolicyInput, step_noise_seed
 from taskanchor_client.types import ActResult
+from taskanchor_sim.env import proprioception_for
 from taskanchor_sim.evaluation import run_episode
 from taskanchor_sim.evaluation.inprocess import InProcessSession, execution_protocol
 from taskanchor_sim.rollout import make_env, run_expert_episode
@@ -68,7 +69,7 @@ def policy_driven(
     protocol = execution_protocol(policy)
     recorded = []
     for task in tasks:
-        env = make_env(task)
+        env = make_env(task, proprioception=proprioception_for(policy.metadata.state_dim))
         m_total = TASKS[task].num_milestones
         for seed in range(seed_start, seed_start + episodes):
             session = RecordingSession(policy, TASKS[task].instruction, seed)
@@ -94,7 +95,7 @@ def expert_driven(
     every, horizon = policy.metadata.replanning_horizon, policy.metadata.prediction_horizon
     recorded = []
     for task in tasks:
-        env = make_env(task)
+        env = make_env(task, proprioception=proprioception_for(policy.metadata.state_dim))
         for seed in range(seed_start, seed_start + episodes):
             frames = run_expert_episode(task, seed, env=env).frames
             starts = np.arange(0, len(frames), every)

@@ -32,7 +32,7 @@ import torch
 from taskanchor.policy import load_policy
 from taskanchor_bench.coordinate_plot import Trace, plot_traces
 from taskanchor_bench.decision_points import DRIVERS, DecisionPoint, Site
-from taskanchor_sim.tasks import TASKS
+from taskanchor_sim.tasks import parse_tasks
 
 
 @dataclass(frozen=True)
@@ -45,7 +45,12 @@ class Row(Site):
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("intervention", help="coordinate intervention study")
-    parser.add_argument("--checkpoint", default="default", help="checkpoint folder or 'default'")
+    parser.add_argument(
+        "--checkpoint", default="default", help="checkpoint folder or a shipped one's name"
+    )
+    parser.add_argument(
+        "--task", default="all", help="'all' (default), or tasks separated by commas"
+    )
     parser.add_argument("--episodes-per-task", type=int, default=3)
     parser.add_argument("--seed-start", type=int, default=10_000)
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results"))
@@ -145,18 +150,25 @@ def plot(rows: list[Row], path: Path) -> None:
 
 
 def plot_coordinates(rows: list[Row], path: Path) -> None:
-    """Predicted p_t against p*_t = m / M over the first episode of each task."""
+    """Predicted p_t against p*_t = m / M over the first episodes of each task: one each of
+    four tasks or more, four of a single task."""
+    tasks = list(dict.fromkeys(r.task for r in rows))
     traces = []
-    for task in dict.fromkeys(r.task for r in rows):
-        first = next(r.seed for r in rows if r.task == task)
-        episode = [r for r in rows if r.task == task and r.seed == first]
-        targets = [r.milestone / r.num_milestones for r in episode]
-        steps, predicted = [r.step for r in episode], [r.predicted for r in episode]
-        traces.append(Trace(task, first, steps, targets, predicted))
+    for task in tasks:
+        seeds = list(dict.fromkeys(r.seed for r in rows if r.task == task))
+        for seed in seeds[: max(1, 4 // len(tasks))]:
+            episode = [r for r in rows if r.task == task and r.seed == seed]
+            targets = [r.milestone / r.num_milestones for r in episode]
+            steps, predicted = [r.step for r in episode], [r.predicted for r in episode]
+            traces.append(Trace(task, seed, steps, targets, predicted))
     plot_traces(traces, path)
 
 
 def run(args: argparse.Namespace) -> int:
+    try:
+        tasks = parse_tasks(args.task)
+    except ValueError as error:
+        raise SystemExit(f"--task: {error}") from None
     if args.threads:
         torch.set_num_threads(args.threads)
     policy = load_policy(args.checkpoint)
@@ -164,7 +176,7 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit(f"the {policy.variant.value} variant has no coordinate in its prompt")
     start = time.perf_counter()
     rows: list[Row] = []
-    episodes = DRIVERS[args.driver](policy, list(TASKS), args.episodes_per_task, args.seed_start)
+    episodes = DRIVERS[args.driver](policy, tasks, args.episodes_per_task, args.seed_start)
     for points in episodes:
         rows += _study_episode(policy, points)
     summary = summarize(rows) | {

@@ -29,7 +29,9 @@ def first_closing(actions: np.ndarray) -> int | None:
 
 
 def add_study_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--checkpoint", default="default", help="checkpoint folder or 'default'")
+    parser.add_argument(
+        "--checkpoint", default="default", help="checkpoint folder or a shipped one's name"
+    )
     parser.add_argument("--task", default="all", choices=["all", *TASKS], help="default: all")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results"))
     parser.add_argument("--threads", type=int, default=None, help="torch threads")

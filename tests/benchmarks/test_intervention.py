@@ -2,9 +2,15 @@
 
 from __future__ import annotations
 
+import json
 import math
 
+import pytest
+
+from taskanchor.backbone import BackboneConfig
+from taskanchor.policy import Variant, build_policy, small_adapter_config
 from taskanchor.policy.checkpoint import random_default_policy
+from taskanchor_bench.cli import main
 from taskanchor_bench.decision_points import expert_driven, policy_driven
 from taskanchor_bench.intervention import (
     Row,
@@ -54,3 +60,28 @@ def test_expert_driven_episodes_reach_every_milestone():
     rows = _study_episode(policy, points)
     assert any(r.d_prev is not None for r in rows) and any(r.toward is not None for r in rows)
     assert 0 <= summarize(rows)["coordinate_mae"] <= 1
+
+
+def test_the_command_studies_only_the_tasks_asked_for(tmp_path):
+    out = tmp_path / "out"
+    argv = ["intervention", "--task", "LiftThreeTimes", "--episodes-per-task", "1", "--out"]
+    assert main([*argv, str(out), "--driver", "expert"]) == 0
+    result = json.loads((out / "intervention-expert.json").read_text())
+    assert {row["task"] for row in result["rows"]} == {"LiftThreeTimes"}
+    assert (out / "coordinates-expert.png").stat().st_size > 0
+
+
+def test_an_unknown_task_is_refused_by_name(tmp_path):
+    with pytest.raises(SystemExit, match=r"unknown task 'Juggle'.*PutBackBlock"):
+        main(["intervention", "--task", "Juggle", "--out", str(tmp_path)])
+
+
+def test_both_drivers_give_the_policy_the_state_it_was_trained_on():
+    backbone = BackboneConfig(state_dim=10)  # pose+motion proprioception
+    adapter = small_adapter_config(backbone)
+    policy = build_policy(
+        Variant.TASKANCHOR, backbone, adapter, trained=False, description="pose+motion"
+    ).eval()
+    for driver in (policy_driven, expert_driven):
+        (points,) = driver(policy, ["LiftThreeTimes"], episodes=1, seed_start=10000)
+        assert {p.request.state.shape for p in points} == {(10,)}

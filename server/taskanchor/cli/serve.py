@@ -50,8 +50,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         parser,
         "--checkpoint",
         "default",
-        "'default' (the shipped policy), a checkpoint folder, or a policy set's folder (one "
-        "checkpoint per instruction: taskanchor policy-set)",
+        "a shipped checkpoint's name ('default', the multi-task policy, or 'lift-three-times'), "
+        "a checkpoint folder, or a policy set's folder (one checkpoint per instruction: "
+        "taskanchor policy-set)",
     )
     _option(
         parser,

@@ -4,9 +4,11 @@ A checkpoint of a lab's own backbone (`taskanchor serve --policy module:factory`
 factory in `policy` instead of a `backbone` config, and holds only what training changed: the
 adapter and the normalisation; the factory brings the backbone's weights.
 
-The shipped default policy lives in `taskanchor/checkpoints/default/`. Until a trained one is
-committed there, `load_policy("default")` builds a randomly initialised model of the same
-architecture and says so in its metadata (`trained: false`).
+The shipped checkpoints live in `taskanchor/checkpoints/NAME/` and load by their name: `default`,
+the multi-task default policy, and `lift-three-times`, the one-task policy of the gate
+(docs/experiments.md). Until a trained default is committed, `load_policy("default")` builds a
+randomly initialised model of the same architecture and says so in its metadata
+(`trained: false`).
 """
 
 from __future__ import annotations
@@ -31,7 +33,8 @@ from taskanchor.policy.vla_policy import VLAPolicy
 FORMAT = "taskanchor-policy"
 FORMAT_VERSION = 1
 CONFIG_FILE, WEIGHTS_FILE = "config.json", "model.safetensors"
-DEFAULT_DIR = Path(__file__).resolve().parent.parent / "checkpoints" / "default"
+SHIPPED_DIR = Path(__file__).resolve().parent.parent / "checkpoints"
+DEFAULT_DIR = SHIPPED_DIR / "default"
 RANDOM_DESCRIPTION = (
     "randomly initialised TaskAnchor policy: no trained default checkpoint installed"
 )
@@ -204,12 +207,13 @@ def load_policy(
     memory_path: str = "serving",
     device: str = "cpu",
 ) -> VLAPolicy | RoutedPolicy:
-    """`"default"`: the shipped policy (random weights if none is installed); else a checkpoint
-    folder, or a policy set's (routed.py: one checkpoint per instruction)."""
+    """A checkpoint folder, a policy set's (routed.py: one checkpoint per instruction), or a
+    shipped checkpoint's name; `"default"` gives random weights if no default is installed."""
     if str(checkpoint) == "default":
         checkpoint = DEFAULT_DIR
         if not ((DEFAULT_DIR / CONFIG_FILE).is_file() or is_policy_set(DEFAULT_DIR)):
             return random_default_policy(memory_path=memory_path, device=device)
+    checkpoint = _resolve(checkpoint)
     if is_policy_set(checkpoint):
         try:
             members = read_policy_set(checkpoint)
@@ -218,3 +222,22 @@ def load_policy(
         except ValueError as error:  # CheckpointError included
             raise CheckpointError(f"{checkpoint}: {error}") from None
     return load_checkpoint(Path(checkpoint), memory_path, device)
+
+
+def shipped_checkpoints() -> list[str]:
+    """The names `load_policy` takes for the checkpoints installed with the package."""
+    folders = sorted(p for p in SHIPPED_DIR.iterdir() if p.is_dir())
+    return [p.name for p in folders if (p / CONFIG_FILE).is_file() or is_policy_set(p)]
+
+
+def _resolve(checkpoint: str | Path) -> Path:
+    """A folder as given; else a shipped checkpoint's folder by its name."""
+    path = Path(checkpoint)
+    if path.exists():
+        return path
+    if str(checkpoint) in shipped_checkpoints():
+        return SHIPPED_DIR / str(checkpoint)
+    names = ", ".join(shipped_checkpoints()) or "none installed"
+    raise CheckpointError(
+        f"{checkpoint}: no such folder, nor the name of a shipped checkpoint ({names})"
+    )

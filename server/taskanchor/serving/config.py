@@ -29,7 +29,9 @@ class ModelConfig:
 
     def __post_init__(self) -> None:
         if not self.checkpoint:
-            raise ValueError("checkpoint must be 'default' or a checkpoint folder")
+            raise ValueError(
+                "checkpoint must be a shipped checkpoint's name or a checkpoint folder"
+            )
         if self.precision not in PRECISIONS:
             raise ValueError(f"precision must be one of {PRECISIONS}, got {self.precision!r}")
         if self.policy is not None and self.checkpoint != "default":

@@ -48,7 +48,7 @@ from taskanchor_sim.evaluation import (
 from taskanchor_sim.evaluation.remote import ServerTarget, run_remote
 from taskanchor_sim.evaluation.rerun_log import RerunMissing, require_rerun
 from taskanchor_sim.references import present_only_reference
-from taskanchor_sim.tasks import TASKS
+from taskanchor_sim.tasks import TASKS, parse_tasks
 
 PROG = "taskanchor-sim eval"
 
@@ -70,7 +70,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         help="a running server, e.g. http://127.0.0.1:8000 or grpc://127.0.0.1:50051",
     )
     policy.add_argument(
-        "--checkpoint", help="a checkpoint folder or 'default', run in this process"
+        "--checkpoint",
+        help="a checkpoint folder or a shipped one's name ('default'), run in this process",
     )
     parser.add_argument(
         "--task",
@@ -291,15 +292,10 @@ def _server_url(text: str) -> str:
 
 
 def _tasks(text: str) -> list[str]:
-    if text == "all":
-        return list(TASKS)
-    tasks = [name.strip() for name in text.split(",")]
-    unknown = [name for name in tasks if name not in TASKS]
-    if unknown:
-        raise argparse.ArgumentTypeError(
-            f"unknown task {unknown[0]!r}; known tasks: all, {', '.join(TASKS)}"
-        )
-    return list(dict.fromkeys(tasks))
+    try:
+        return parse_tasks(text)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
 
 
 def _positive(text: str) -> int:

@@ -134,7 +134,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         ),
     )
     parser.add_argument(
-        "--checkpoint", help="with --driver policy: a checkpoint folder or 'default'"
+        "--checkpoint", help="with --driver policy: a checkpoint folder or a shipped one's name"
     )
     parser.add_argument(
         "--coordinate",
@@ -268,7 +268,9 @@ def _record_policy(args: argparse.Namespace, names: list[str]) -> int:
     """A checkpoint drives every episode in this process (up to its handover, if any), the expert
     labels every frame; all are written, or after a handover the successes."""
     if args.checkpoint is None:
-        raise SystemExit(f"{PROG}: --driver policy needs --checkpoint DIR (or 'default')")
+        raise SystemExit(
+            f"{PROG}: --driver policy needs --checkpoint DIR (or a shipped checkpoint's name)"
+        )
     if args.misses > 0:
         raise SystemExit(
             f"{PROG}: --misses is an option of --driver expert: the policy makes its own misses"

@@ -34,4 +34,16 @@ ENVS: dict[str, type[TaskEnv]] = {
 }
 TASKS: dict[str, TaskSpec] = {name: cls.task for name, cls in ENVS.items()}
 
-__all__ = ["ENVS", "EVAL_SEED_START", "TASKS", "TaskSpec"]
+
+def parse_tasks(text: str) -> list[str]:
+    """A command line's task list: 'all', or names separated by commas (repeats dropped)."""
+    if text == "all":
+        return list(TASKS)
+    tasks = [name.strip() for name in text.split(",")]
+    unknown = [name for name in tasks if name not in TASKS]
+    if unknown:
+        raise ValueError(f"unknown task {unknown[0]!r}; known tasks: all, {', '.join(TASKS)}")
+    return list(dict.fromkeys(tasks))
+
+
+__all__ = ["ENVS", "EVAL_SEED_START", "TASKS", "TaskSpec", "parse_tasks"]
