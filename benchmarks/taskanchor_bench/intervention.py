@@ -32,7 +32,7 @@ import torch
 from taskanchor.policy import load_policy
 from taskanchor_bench.coordinate_plot import Trace, plot_traces
 from taskanchor_bench.decision_points import DRIVERS, DecisionPoint, Site
-from taskanchor_sim.tasks import parse_tasks
+from taskanchor_sim.tasks import parse_tasks, tasks_of
 
 
 @dataclass(frozen=True)
@@ -49,7 +49,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         "--checkpoint", default="default", help="checkpoint folder or a shipped one's name"
     )
     parser.add_argument(
-        "--task", default="all", help="'all' (default), or tasks separated by commas"
+        "--task",
+        help="'all', or tasks separated by commas (default: the tasks the policy lists)",
     )
     parser.add_argument("--episodes-per-task", type=int, default=3)
     parser.add_argument("--seed-start", type=int, default=10_000)
@@ -166,12 +167,13 @@ def plot_coordinates(rows: list[Row], path: Path) -> None:
 
 def run(args: argparse.Namespace) -> int:
     try:
-        tasks = parse_tasks(args.task)
+        chosen = None if args.task is None else parse_tasks(args.task)
     except ValueError as error:
         raise SystemExit(f"--task: {error}") from None
     if args.threads:
         torch.set_num_threads(args.threads)
     policy = load_policy(args.checkpoint)
+    tasks = chosen or tasks_of(policy.metadata.instructions)
     if not policy.variant.uses_coordinate:
         raise SystemExit(f"the {policy.variant.value} variant has no coordinate in its prompt")
     start = time.perf_counter()

@@ -80,3 +80,17 @@ def test_a_policy_set_runs_each_task_on_its_own_checkpoint(tmp_path, capsys):
     assert main([*argv, "--task", "PutBackBlock", "--out", str(tmp_path / "x")]) == 2
     assert "cannot run PutBackBlock: no policy of this set takes" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
+
+
+def test_without_a_task_the_policy_runs_the_tasks_it_lists(tmp_path):
+    from taskanchor_sim.tasks import TASKS
+
+    instructions = (TASKS["ObserveAndPick"].instruction,)
+    checkpoint = save_tiny_checkpoint(
+        tmp_path / "ck", image_size=96, horizon=20, instructions=instructions
+    )
+    argv = ["eval", "--checkpoint", str(checkpoint), "--episodes", "1", "--threads", "1"]
+    out = tmp_path / "eval"
+    argv += ["--video-episodes", "0", "--no-reference", "--no-plots", "--out", str(out)]
+    assert main(argv) == 0
+    assert list(json.loads((out / "results.json").read_text())["tasks"]) == ["ObserveAndPick"]

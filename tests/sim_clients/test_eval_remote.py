@@ -89,3 +89,20 @@ def test_a_server_of_motion_states_is_given_motion_states(start_policy_server, r
     assert finished.returncode == 0, finished.stderr
     results = json.loads((tmp_path / "e" / "results.json").read_text())
     assert results["tasks"]["ObserveAndPick"]["episodes"] == 2
+
+
+def test_without_a_task_the_server_runs_the_tasks_its_policy_lists(
+    start_policy_server, run_sim, tmp_path
+):
+    from taskanchor_sim.tasks import TASKS as SUITE
+
+    instructions = (SUITE["ObserveAndPick"].instruction,)
+    checkpoint = save_tiny_checkpoint(
+        tmp_path / "tiny", image_size=96, horizon=20, instructions=instructions
+    )
+    with start_policy_server(str(checkpoint)) as served:
+        argv = ["eval", "--server", served.http_url, "--episodes", "1", "--video-episodes", "0"]
+        finished = run_sim([*argv, "--no-reference", "--no-plots", "--out", str(tmp_path / "e")])
+    assert finished.returncode == 0, finished.stderr
+    results = json.loads((tmp_path / "e" / "results.json").read_text())
+    assert list(results["tasks"]) == ["ObserveAndPick"]

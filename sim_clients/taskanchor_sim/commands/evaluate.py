@@ -1,8 +1,9 @@
 """`taskanchor-sim eval`: run the suite against a TaskAnchor server, or a checkpoint in-process.
 
 `--server URL` evaluates a running `taskanchor serve` over HTTP or gRPC; `--checkpoint DIR`
-(or `default`) loads the policy into this process (the `policy` extra: torch and the server
-package) and runs the same episodes through the same robot-loop runtime and policy interface.
+(or a shipped checkpoint's name) loads the policy into this process (the `policy` extra: torch
+and the server package) and runs the same episodes through the same robot-loop runtime and
+policy interface. Without `--task`, the tasks are those whose instructions the policy lists.
 
 Writes OUT/results.json (per task SR, TSR, CSR, coordinate error, latency, every episode; the
 run's wall time as `run.wall_s`), OUT/videos/*.mp4 for the first `--video-episodes` episodes of
@@ -48,7 +49,7 @@ from taskanchor_sim.evaluation import (
 from taskanchor_sim.evaluation.remote import ServerTarget, run_remote
 from taskanchor_sim.evaluation.rerun_log import RerunMissing, require_rerun
 from taskanchor_sim.references import present_only_reference
-from taskanchor_sim.tasks import TASKS, parse_tasks
+from taskanchor_sim.tasks import TASKS, parse_tasks, tasks_of
 
 PROG = "taskanchor-sim eval"
 
@@ -76,9 +77,10 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--task",
         type=_tasks,
-        default=list(TASKS),
+        default=None,
         dest="tasks",
-        help=f"'all' (default), or tasks separated by commas: {', '.join(TASKS)}",
+        help=f"'all', or tasks separated by commas: {', '.join(TASKS)} (default: the tasks "
+        "whose instructions the policy lists, all if it lists none)",
     )
     parser.add_argument("--episodes", type=_positive, default=10, help="episodes per task")
     parser.add_argument(
@@ -157,10 +159,10 @@ def _evaluate(args: argparse.Namespace) -> int:
             raise UsageError(str(error)) from error
     if args.checkpoint is not None:
         return _evaluate_in_process(args)
-    tasks = args.tasks
-    jobs = plan_jobs(tasks, args.episodes, args.seed_start, args.video_episodes)
     target = ServerTarget(args.server, args.transport, args.api_key, args.encoding)
     metadata = _server_metadata(target, args.ready_timeout)
+    tasks = args.tasks = args.tasks or tasks_of(metadata.instructions)
+    jobs = plan_jobs(tasks, args.episodes, args.seed_start, args.video_episodes)
     try:
         protocol = ExecutionProtocol.from_metadata(metadata)
         proprioception = proprioception_for(metadata.state_dim)
@@ -200,6 +202,7 @@ def _evaluate_in_process(args: argparse.Namespace) -> int:
         proprioception = proprioception_for(policy.metadata.state_dim)
     except ValueError as error:
         raise UsageError(f"checkpoint {args.checkpoint!r}: {error}") from error
+    args.tasks = args.tasks or tasks_of(policy.metadata.instructions)
     for task in args.tasks:  # a policy set takes only its members' instructions
         try:
             policy.check_instruction(TASKS[task].instruction)

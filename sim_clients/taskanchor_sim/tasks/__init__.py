@@ -6,6 +6,8 @@ class. Training seeds start at 0, evaluation seeds at `EVAL_SEED_START`.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 from taskanchor_sim.env import TaskEnv
 from taskanchor_sim.tasks.checkout import CheckoutEnv
 from taskanchor_sim.tasks.cued_matching import CuedMatchingEnv
@@ -46,4 +48,9 @@ def parse_tasks(text: str) -> list[str]:
     return list(dict.fromkeys(tasks))
 
 
-__all__ = ["ENVS", "EVAL_SEED_START", "TASKS", "TaskSpec", "parse_tasks"]
+def tasks_of(instructions: Sequence[str]) -> list[str]:
+    """The tasks whose instructions a policy lists, in the suite's order; all if it lists none."""
+    return [name for name, spec in TASKS.items() if spec.instruction in instructions] or list(TASKS)
+
+
+__all__ = ["ENVS", "EVAL_SEED_START", "TASKS", "TaskSpec", "parse_tasks", "tasks_of"]
