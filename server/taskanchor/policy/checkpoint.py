@@ -226,6 +226,8 @@ def load_policy(
 
 def shipped_checkpoints() -> list[str]:
     """The names `load_policy` takes for the checkpoints installed with the package."""
+    if not SHIPPED_DIR.is_dir():  # a package built without its checkpoints
+        return []
     folders = sorted(p for p in SHIPPED_DIR.iterdir() if p.is_dir())
     return [p.name for p in folders if (p / CONFIG_FILE).is_file() or is_policy_set(p)]
 

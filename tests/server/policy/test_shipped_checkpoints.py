@@ -39,3 +39,9 @@ def test_a_folder_given_by_path_wins_over_a_shipped_name(tmp_path, monkeypatch):
 def test_an_unknown_name_is_refused_with_the_shipped_names():
     with pytest.raises(CheckpointError, match=r"no such folder.*\(default, lift-three-times\)"):
         load_policy("lift-four-times")
+
+
+def test_a_package_without_its_checkpoints_says_none_is_installed(tmp_path, monkeypatch):
+    monkeypatch.setattr("taskanchor.policy.checkpoint.SHIPPED_DIR", tmp_path / "absent")
+    with pytest.raises(CheckpointError, match=r"shipped checkpoint \(none installed\)"):
+        load_policy("lift-three-times")
