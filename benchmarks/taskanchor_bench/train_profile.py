@@ -37,7 +37,7 @@ from torch.profiler import ProfilerActivity, profile
 
 from taskanchor.backbone import BackboneConfig
 from taskanchor.policy import Variant
-from taskanchor.policy.checkpoint import DEFAULT_DIR, read_config
+from taskanchor.policy.checkpoint import CheckpointError, read_config, resolve_checkpoint
 from taskanchor_bench.latency.machine import CpuAccount, git_state, machine, now_utc
 from taskanchor_train.config import TrainConfig
 from taskanchor_train.loop import UPDATE
@@ -284,7 +284,10 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit("--updates and --skip must be >= 1")
     if args.threads:
         torch.set_num_threads(args.threads)
-    checkpoint = DEFAULT_DIR if str(args.checkpoint) == "default" else Path(args.checkpoint)
+    try:
+        checkpoint = resolve_checkpoint(args.checkpoint)
+    except CheckpointError as error:
+        raise SystemExit(str(error)) from None
     data = args.data or [Path("data/demos")]
     account, started = CpuAccount.start(), now_utc()
     large_product = large_product_gflops(2048)  # before the profiled runs, on a quiet process
@@ -324,7 +327,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         "--data", type=Path, action="append", help="demonstrations (repeatable; data/demos)"
     )
     parser.add_argument(
-        "--checkpoint", default="default", help="whose recorded recipe: a folder or 'default'"
+        "--checkpoint",
+        default="default",
+        help="whose recorded recipe: a folder or a shipped one's name",
     )
     parser.add_argument("--updates", type=int, default=20, help="profiled updates per phase")
     parser.add_argument("--skip", type=int, default=5, help="unprofiled updates before them (>= 1)")

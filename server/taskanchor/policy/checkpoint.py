@@ -213,7 +213,7 @@ def load_policy(
         checkpoint = DEFAULT_DIR
         if not ((DEFAULT_DIR / CONFIG_FILE).is_file() or is_policy_set(DEFAULT_DIR)):
             return random_default_policy(memory_path=memory_path, device=device)
-    checkpoint = _resolve(checkpoint)
+    checkpoint = resolve_checkpoint(checkpoint)
     if is_policy_set(checkpoint):
         try:
             members = read_policy_set(checkpoint)
@@ -232,8 +232,10 @@ def shipped_checkpoints() -> list[str]:
     return [p.name for p in folders if (p / CONFIG_FILE).is_file() or is_policy_set(p)]
 
 
-def _resolve(checkpoint: str | Path) -> Path:
-    """A folder as given; else a shipped checkpoint's folder by its name."""
+def resolve_checkpoint(checkpoint: str | Path) -> Path:
+    """A folder as given; else a shipped checkpoint's folder by its name (`default` always)."""
+    if str(checkpoint) == "default":
+        return DEFAULT_DIR
     path = Path(checkpoint)
     if path.exists():
         return path

@@ -45,3 +45,10 @@ def test_a_package_without_its_checkpoints_says_none_is_installed(tmp_path, monk
     monkeypatch.setattr("taskanchor.policy.checkpoint.SHIPPED_DIR", tmp_path / "absent")
     with pytest.raises(CheckpointError, match=r"shipped checkpoint \(none installed\)"):
         load_policy("lift-three-times")
+
+
+def test_a_name_resolves_to_its_shipped_folder_wherever_a_tool_reads_the_config():
+    from taskanchor.policy.checkpoint import DEFAULT_DIR, resolve_checkpoint
+
+    assert resolve_checkpoint("lift-three-times") == SHIPPED_DIR / "lift-three-times"
+    assert resolve_checkpoint("default") == DEFAULT_DIR
