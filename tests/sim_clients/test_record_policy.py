@@ -105,6 +105,19 @@ def test_the_same_command_writes_the_same_episodes(recorded, checkpoint, tmp_pat
         assert np.array_equal(a.images["main"], b.images["main"])
 
 
+def test_worker_processes_write_the_episodes_one_process_writes(recorded, checkpoint, tmp_path):
+    parallel = tmp_path / "parallel"
+    with contextlib.redirect_stderr(io.StringIO()):  # --threads 1 over 2 workers: 1 each
+        assert main(_argv(checkpoint, parallel, "--coordinate", "truth", "--workers", "2")) == 0
+    first, second = LeRobotDataset(recorded[0]), LeRobotDataset(parallel)
+    assert second.num_episodes == 2
+    for i in range(2):
+        a, b = first.episode(i), second.episode(i)
+        assert np.array_equal(a.state, b.state)
+        assert np.array_equal(a.action, b.action)
+        assert np.array_equal(a.images["main"], b.images["main"])
+
+
 def test_after_a_handover_only_the_episodes_that_succeeded_are_written(handed_over):
     out, stderr = handed_over
     episodes = list(LeRobotDataset(out).episodes(progress=False))
@@ -243,7 +256,6 @@ def test_a_policy_of_the_motion_state_records_it_without_being_told(tmp_path):
         (["--driver", "policy", "--checkpoint", "CK", "--task", "Juggle"], "unknown task 'Juggle'"),
         (["--driver", "policy", "--checkpoint", "CK", "--misses", "0.5"], "--misses is an option"),
         (["--driver", "policy", "--checkpoint", "CK", "--action-noise", "0.01"], "--action-noise"),
-        (["--driver", "policy", "--checkpoint", "CK", "--workers", "2"], "--workers must be 1"),
         (["--driver", "policy", "--checkpoint", "MISSING"], "cannot load checkpoint"),
         (["--driver", "policy", "--checkpoint", "CK", "--image-size", "96"], "sees 32 x 32"),
         (["--driver", "policy", "--checkpoint", "CK", "--execute", "9"], "chunks of 8 actions"),

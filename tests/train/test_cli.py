@@ -16,7 +16,7 @@ from taskanchor_train.config import RETIRED_PARAMETERS, RETIRED_SWITCHES
 from taskanchor_train.recipes import RECIPES
 
 # Options added after the shipped policy was trained, each off in the default recipe, as it was.
-NEWER_SWITCHES = {"object_weight": 0.0, "counter_steps": 0}
+NEWER_SWITCHES = {"object_weight": 0.0, "counter_steps": 0, "precision": "fp32"}
 # ...and the parameters of those switches, which matter only when a switch is on
 NEWER_PARAMETERS = (
     "counter_calls",

@@ -19,6 +19,7 @@ from taskanchor_train import TrainConfig
         ("pose_steps", -1, "pose_steps"),
         ("replan_stride", 9, "multiple of frame_stride"),
         ("twin_weight", -1.0, "loss weights"),
+        ("precision", "fp16", "precision must be one of fp32, bf16"),
     ],
 )
 def test_a_bad_value_is_refused_with_its_name(field, value, message):

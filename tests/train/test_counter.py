@@ -32,9 +32,13 @@ def lifts(tmp_path_factory):
     return root / "d", run.out
 
 
-def test_the_fitted_counter_counts_a_held_in_episodes_milestones_as_served(lifts, tmp_path):
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+def test_the_fitted_counter_counts_a_held_in_episodes_milestones_as_served(
+    lifts, tmp_path, precision
+):
     demos, run = lifts
-    result = fit_counter(run, [demos], tmp_path / "counted", _FIT, progress=False)
+    config = dataclasses.replace(_FIT, precision=precision)
+    result = fit_counter(run, [demos], tmp_path / "counted", config, progress=False)
     policy = load_checkpoint(result.out)
     assert policy.adapter.config.counter.milestones == 4
     episode = list(LeRobotDataset(demos).episodes(progress=False))[1]

@@ -5,6 +5,7 @@ import sys
 
 import numpy as np
 import pytest
+import torch
 
 from taskanchor.policy import PolicyInput, load_checkpoint
 from taskanchor_train.config import QUICK
@@ -123,6 +124,28 @@ def test_zero_stage_two_updates_write_the_stage_one_checkpoint_a_full_run_writes
             quick_stage1,
             pretrained=alone.out,
         )
+
+
+def test_bfloat16_updates_change_the_losses_a_little_and_keep_float32_weights(demos, tmp_path):
+    from taskanchor.policy import Variant
+    from taskanchor_train import train
+
+    runs = {
+        precision: train(
+            demos,
+            Variant.TASKANCHOR,
+            tmp_path / precision,
+            dataclasses.replace(_FEW, precision=precision),
+            progress=False,
+        )
+        for precision in ("fp32", "bf16")
+    }
+    for stage in ("stage1-pose-blanked", "stage2-taskanchor"):
+        fp32, bf16 = (_rows(runs[p].log, stage)[0]["loss"] for p in ("fp32", "bf16"))
+        assert fp32 != bf16  # the updates really ran in bfloat16...
+        assert abs(bf16 - fp32) < 0.05 * fp32  # ...and computed the same losses to its precision
+    weights = load_checkpoint(runs["bf16"].out).state_dict().values()
+    assert {v.dtype for v in weights if v.is_floating_point()} == {torch.float32}
 
 
 def test_a_new_model_takes_the_datas_widths_and_a_pretrained_one_must_match(

@@ -45,6 +45,7 @@ OVERRIDES = (
     ("pose_steps", int, "...the last stage-1 updates, which always see the pose"),
     ("replan_stride", int, "control steps between two calls: the policy's executed actions"),
     ("counter_steps", int, "the milestone counter's updates (with --counter-from)"),
+    ("precision", str, "the updates' arithmetic: fp32, or bf16 (matrix products in bfloat16)"),
 )
 
 

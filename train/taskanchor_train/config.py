@@ -4,14 +4,20 @@ The defaults are the shipped default policy's values; `recipes.py` names the run
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 from dataclasses import dataclass
 from typing import Any
+
+import torch
 
 
 def _require(condition: bool, message: str) -> None:
     if not condition:
         raise ValueError(message)
+
+
+PRECISIONS = ("fp32", "bf16")  # bf16: weights, optimiser and losses stay in float32
 
 
 @dataclass(frozen=True)
@@ -42,6 +48,7 @@ class TrainConfig:
     counter_batch: int = 512
     counter_lr: float = 1e-3
     counter_weight_decay: float = 0.1
+    precision: str = "fp32"  # "bf16": every update's matrix products under bfloat16 autocast
     log_every: int = 50
     seed: int = 0
 
@@ -62,6 +69,7 @@ class TrainConfig:
             "replan_stride must be a multiple of frame_stride",
         )
         _require(0.0 <= self.val_fraction < 0.5, "val_fraction must be in [0, 0.5)")
+        _require(self.precision in PRECISIONS, f"precision must be one of {', '.join(PRECISIONS)}")
         _require(self.counter_steps >= 0, "counter_steps must be >= 0")
         _require(self.counter_calls >= 2, "a counter window holds at least two calls")
         _require(min(self.counter_hidden, self.counter_batch) >= 1, "counter sizes must be >= 1")
@@ -78,6 +86,13 @@ class TrainConfig:
         posed = self.stage1_steps if self.state_dropout == 0 else self.pose_steps
         posed = min(posed, self.stage1_steps)
         return self.stage1_steps - posed, posed
+
+    def autocast(self, device: torch.device) -> contextlib.AbstractContextManager:
+        """Where an update's forward pass runs: bfloat16 matrix products for "bf16" (1.4-1.9x
+        faster updates on a CPU with AVX-512 BF16, docs/experiments.md), else as is."""
+        if self.precision == "bf16":
+            return torch.autocast(device.type, dtype=torch.bfloat16)
+        return contextlib.nullcontext()
 
     @property
     def memory_stride(self) -> int:

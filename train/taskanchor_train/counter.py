@@ -169,7 +169,9 @@ def _fit(
     for step in tqdm(range(config.counter_steps), desc="counter", disable=not progress):
         counter.train()
         batch = torch.randint(0, len(y_train), (config.counter_batch,), generator=generator)
-        loss = F.binary_cross_entropy_with_logits(counter.logits(Z_train[batch]), y_train[batch])
+        with config.autocast(Z_train.device):
+            logits = counter.logits(Z_train[batch])
+        loss = F.binary_cross_entropy_with_logits(logits.float(), y_train[batch])
         optimiser.zero_grad()
         loss.backward()
         optimiser.step()

@@ -39,6 +39,7 @@ def optimise(
     """Run `steps` updates, from where the run's state left off if it resumes in `stage`;
     `carry`: what `step_fn` reads besides the parameters (resume.Carry). Logs to `run`."""
     params = [p for p in parameters]
+    device = params[0].device
     optimizer = torch.optim.AdamW(
         params, lr=config.lr, betas=config.betas, weight_decay=config.weight_decay
     )
@@ -59,7 +60,8 @@ def optimise(
     for step in bar:
         with torch.profiler.record_function(f"{stage} {UPDATE}"):
             optimizer.zero_grad(set_to_none=True)
-            losses = step_fn(step)
+            with config.autocast(device):
+                losses = step_fn(step)
             losses["loss"].backward()
             trained = [p for p in params if p.grad is not None]
             torch.nn.utils.clip_grad_norm_(trained, config.grad_clip)

@@ -23,8 +23,20 @@ class Attention(nn.Module):
         q = self.q(x).view(b, t, self.heads, -1).transpose(1, 2)  # (B, h, T, w/h)
         k, v = self.kv(context).view(b, context.shape[1], 2, self.heads, -1).permute(2, 0, 3, 1, 4)
         mask = None if key_mask is None else key_mask[:, None, None, :]
-        y = F.scaled_dot_product_attention(q, k, v, attn_mask=mask)
+        y = attention(q, k, v, mask)
         return self.out(y.transpose(1, 2).reshape(b, t, w))
+
+
+def attention(
+    q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, mask: torch.Tensor | None
+) -> torch.Tensor:
+    """Scaled dot-product attention. Trained under the CPU's bfloat16 autocast it runs in float32:
+    torch's bfloat16 flash-attention backward there costs ~3x the float32 one, the forward the
+    same (docs/experiments.md), so inference under autocast keeps bfloat16."""
+    if q.device.type == "cpu" and torch.is_grad_enabled() and torch.is_autocast_enabled("cpu"):
+        with torch.autocast("cpu", enabled=False):
+            return F.scaled_dot_product_attention(q.float(), k.float(), v.float(), attn_mask=mask)
+    return F.scaled_dot_product_attention(q, k, v, attn_mask=mask)
 
 
 class MLP(nn.Sequential):

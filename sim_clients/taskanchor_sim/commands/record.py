@@ -26,7 +26,8 @@ that end in success are kept (a failure before or after the handover is left out
 `--coordinate truth` puts the true coordinate m / M of the current state into the policy's
 prompt in place of its own: the policy acts as if it knew the task state. The checkpoint's
 camera size and state width are the `--image-size` and `--proprioception` (another one given is
-refused); one process only.
+refused). With `--workers N` each of N processes loads the checkpoint with `--threads / N` torch
+threads and drives its share of the seeds; the dataset is written in seed order either way.
 
 Cameras are stored as lossless PNG frames inside data/*.parquet, or with `--video` as H.264
 mp4 files under videos/ (LeRobot's video-backed layout: far smaller, lossy by a few intensity
@@ -37,6 +38,7 @@ from __future__ import annotations
 
 import argparse
 import multiprocessing
+import os
 import sys
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -121,7 +123,15 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
             "checkpoint's state width decides"
         ),
     )
-    parser.add_argument("--workers", type=_positive, default=1, help="parallel simulator processes")
+    parser.add_argument(
+        "--workers",
+        type=_positive,
+        default=1,
+        help=(
+            "parallel simulator processes (with --driver policy each loads the checkpoint and "
+            "gets --threads / N torch threads)"
+        ),
+    )
     parser.add_argument("--overwrite", action="store_true", help="replace an existing dataset")
     parser.add_argument(
         "--driver",
@@ -265,8 +275,9 @@ def _rollout(
 
 
 def _record_policy(args: argparse.Namespace, names: list[str]) -> int:
-    """A checkpoint drives every episode in this process (up to its handover, if any), the expert
-    labels every frame; all are written, or after a handover the successes."""
+    """A checkpoint drives every episode (up to its handover, if any), here or in `--workers`
+    processes, the expert labels every frame; all are written, or after a handover the
+    successes."""
     if args.checkpoint is None:
         raise SystemExit(
             f"{PROG}: --driver policy needs --checkpoint DIR (or a shipped checkpoint's name)"
@@ -280,38 +291,83 @@ def _record_policy(args: argparse.Namespace, names: list[str]) -> int:
             f"{PROG}: --action-noise is an option of --driver expert: the policy's steps are "
             "already off the expert's plan"
         )
-    if args.workers != 1:
-        raise SystemExit(
-            f"{PROG}: --driver policy runs the policy in this process: --workers must be 1"
-        )
-    policy = _load_policy(args)
+    threads = args.threads
+    if args.workers > 1:
+        threads = max(1, (args.threads or os.cpu_count() or 1) // args.workers)
+    policy = _load_policy(args.checkpoint, threads)
     setup = _PolicySetup.of(args, policy, names)
     _check_video(args, setup.image_size)
     jobs = [(n, s) for n in names for s in range(args.seed_start, args.seed_start + args.episodes)]
     succeeded = {name: 0 for name in names}
-    envs: dict[str, TaskEnv] = {}
+    worker = _PolicyWorker(policy, setup, names, args.checkpoint)
     try:
-        for name in names:
-            try:
-                envs[name] = make_env(name, setup.image_size, setup.proprioception)
-            except ValueError as error:
-                raise SystemExit(f"{PROG}: checkpoint {args.checkpoint!r}: {error}") from None
         with _writer(args, setup.proprioception) as writer, tqdm(jobs, desc="record") as bar:
-            for name, seed in bar:
-                episode = _policy_episode(policy, envs[name], seed, setup)
-                success = episode.result.success
+            for name, frames, success in _policy_rollouts(worker, jobs, args.workers, threads):
                 succeeded[name] += success
                 if success or setup.handover_calls is None:  # after a handover: successes only
-                    frames = [frame | {"success": success} for frame in episode.frames]
                     writer.add_episode(task=TASKS[name].instruction, frames=frames)
+                bar.update()
                 bar.set_postfix(succeeded=sum(succeeded.values()))
             if setup.handover_calls is not None and not any(succeeded.values()):
                 raise SystemExit(f"{PROG}: every episode failed, so none was written to {args.out}")
     finally:
-        for env in envs.values():
-            env.close()
+        worker.close()
     _report_policy(args, setup, succeeded)
     return 0
+
+
+Rollout = tuple[str, list[dict[str, Any]], bool]  # task name, frames, success
+
+
+class _PolicyWorker:
+    """A loaded policy and one environment per task: what drives episodes in one process."""
+
+    def __init__(self, policy: Any, setup: _PolicySetup, names: list[str], checkpoint: str) -> None:
+        self.policy, self.setup, self.checkpoint = policy, setup, checkpoint
+        self.envs: dict[str, TaskEnv] = {}
+        for name in names:
+            try:
+                self.envs[name] = make_env(name, setup.image_size, setup.proprioception)
+            except ValueError as error:
+                self.close()
+                raise SystemExit(f"{PROG}: checkpoint {checkpoint!r}: {error}") from None
+
+    def rollout(self, job: tuple[str, int]) -> Rollout:
+        name, seed = job
+        episode = _policy_episode(self.policy, self.envs[name], seed, self.setup)
+        success = episode.result.success
+        return name, [frame | {"success": success} for frame in episode.frames], success
+
+    def close(self) -> None:
+        for env in self.envs.values():
+            env.close()
+        self.envs = {}
+
+
+def _policy_rollouts(
+    worker: _PolicyWorker, jobs: list[tuple[str, int]], workers: int, threads: int | None
+) -> Iterator[Rollout]:
+    """The jobs' episodes in job order, here or in `workers` processes of their own."""
+    if workers == 1:
+        yield from map(worker.rollout, jobs)
+        return
+    start = (worker.checkpoint, threads, worker.setup, list(worker.envs))
+    worker.close()  # it checked the checkpoint against the tasks; each process loads its own
+    with multiprocessing.get_context("spawn").Pool(workers, _start_worker, start) as pool:
+        yield from pool.imap(_worker_rollout, jobs)
+
+
+_WORKER: _PolicyWorker | None = None  # the policy a pool process drives with (_start_worker)
+
+
+def _start_worker(checkpoint: str, threads: int | None, setup: _PolicySetup, names: list[str]):
+    global _WORKER
+    _WORKER = _PolicyWorker(_load_policy(checkpoint, threads), setup, names, checkpoint)
+
+
+def _worker_rollout(job: tuple[str, int]) -> Rollout:
+    assert _WORKER is not None, "a pool process starts with _start_worker"
+    return _WORKER.rollout(job)
 
 
 def _report_policy(
@@ -405,7 +461,7 @@ class _PolicySetup:
         return cls(proprioception, image_size, execute, coordinate, args.handover_calls)
 
 
-def _load_policy(args: argparse.Namespace) -> Any:
+def _load_policy(checkpoint: str, threads: int | None) -> Any:
     try:
         import torch
 
@@ -415,12 +471,12 @@ def _load_policy(args: argparse.Namespace) -> Any:
             f"{PROG}: --driver policy needs the policy extra ({error.name} is missing): "
             "pip install 'taskanchor-sim[policy]'"
         ) from None
-    if args.threads:
-        torch.set_num_threads(args.threads)
+    if threads:
+        torch.set_num_threads(threads)
     try:
-        return load_policy(args.checkpoint, device="cpu")
+        return load_policy(checkpoint, device="cpu")
     except (OSError, ValueError) as error:
-        raise SystemExit(f"{PROG}: cannot load checkpoint {args.checkpoint!r}: {error}") from None
+        raise SystemExit(f"{PROG}: cannot load checkpoint {checkpoint!r}: {error}") from None
 
 
 def _policy_episode(policy: Any, env: TaskEnv, seed: int, setup: _PolicySetup) -> ExpertEpisode:
