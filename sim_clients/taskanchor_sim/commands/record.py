@@ -71,6 +71,7 @@ from taskanchor_sim.tasks import TASKS
 PROG = "taskanchor-sim record"
 DEFAULT_IMAGE_SIZE = 96
 _NEVER = max(spec.horizon for spec in TASKS.values()) + 1  # a handover no episode reaches
+Rollout = tuple[str, list[dict[str, Any]], bool]  # an episode's task name, frames and success
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -246,7 +247,7 @@ def _writer(args: argparse.Namespace, proprioception: str) -> DatasetWriter:
         raise SystemExit(f"{PROG}: {error}") from None
 
 
-def _rollouts(jobs: list[tuple], workers: int) -> Iterator[tuple[str, list[dict[str, Any]], bool]]:
+def _rollouts(jobs: list[tuple], workers: int) -> Iterator[Rollout]:
     if workers == 1:
         yield from map(_rollout, jobs)
         return
@@ -256,7 +257,7 @@ def _rollouts(jobs: list[tuple], workers: int) -> Iterator[tuple[str, list[dict[
 
 def _rollout(
     job: tuple[str, int, int, float, str, float],
-) -> tuple[str, list[dict[str, Any]], bool]:
+) -> Rollout:
     name, seed, image_size, noise, proprioception, misses = job
     episode = run_expert_episode(
         name,
@@ -314,9 +315,6 @@ def _record_policy(args: argparse.Namespace, names: list[str]) -> int:
         worker.close()
     _report_policy(args, setup, succeeded)
     return 0
-
-
-Rollout = tuple[str, list[dict[str, Any]], bool]  # task name, frames, success
 
 
 class _PolicyWorker:
