@@ -81,7 +81,7 @@ default-policy: $(DEV_STAMP)
 # then 50 held-out seeds (the selection range is 30000-30049, the suite's 10000-10049, the
 # policy's own episodes 20000-20149).
 GATE ?= runs/gate
-GATE_SEEDS ?= 50000
+GATE_SEEDS ?= 70000
 GATE_RECORD = $(BIN)/taskanchor-sim record --task LiftThreeTimes --episodes 150 \
 	--proprioception pose+motion
 
@@ -98,7 +98,7 @@ gate: $(DEV_STAMP)
 	$(BIN)/taskanchor-train --recipe one-task --data $(GATE)/demos --data $(GATE)/misses \
 		--pretrained $(GATE)/base/stage1 --out $(GATE)/taskanchor --threads 2
 	$(GATE_RECORD) --driver policy --checkpoint $(GATE)/taskanchor --coordinate truth \
-		--seed-start 20000 --threads 2 --out $(GATE)/truth
+		--seed-start 20000 --workers 2 --threads 2 --out $(GATE)/truth
 	$(BIN)/taskanchor-train --recipe one-task --counter-from $(GATE)/taskanchor \
 		--data $(GATE)/demos --data $(GATE)/misses --data $(GATE)/truth --out $(GATE)/counted \
 		--threads 2

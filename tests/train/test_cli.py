@@ -10,13 +10,13 @@ import sys
 import pytest
 
 from taskanchor.policy import load_checkpoint
-from taskanchor.policy.checkpoint import CONFIG_FILE, DEFAULT_DIR
+from taskanchor.policy.checkpoint import CONFIG_FILE, DEFAULT_DIR, SHIPPED_DIR
 from taskanchor_train.cli import main
 from taskanchor_train.config import RETIRED_PARAMETERS, RETIRED_SWITCHES
 from taskanchor_train.recipes import RECIPES
 
 # Options added after the shipped policy was trained, each off in the default recipe, as it was.
-NEWER_SWITCHES = {"object_weight": 0.0, "counter_steps": 0, "precision": "fp32"}
+NEWER_SWITCHES = {"object_weight": 0.0, "counter_steps": 0, "precision": "fp32", "ema_decay": 0.0}
 # ...and the parameters of those switches, which matter only when a switch is on
 NEWER_PARAMETERS = (
     "counter_calls",
@@ -113,3 +113,11 @@ def test_an_unknown_recipe_names_the_known_ones(capsys):
 
 def test_the_shipped_checkpoint_loads_with_its_retired_fields():
     assert load_checkpoint(DEFAULT_DIR).metadata.trained
+
+
+def test_the_one_task_recipe_prints_exactly_the_values_that_trained_the_gates_policy():
+    printed = _dry_run("--recipe", "one-task")
+    training = json.loads((SHIPPED_DIR / "lift-three-times" / CONFIG_FILE).read_text())["training"]
+    assert (training["recipe"], training["recipe_version"]) == ("one-task", printed["version"])
+    assert printed["config"] == training["config"]
+    assert printed["overrides"] == {} == training["overrides"]

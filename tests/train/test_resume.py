@@ -18,8 +18,10 @@ from safetensors.torch import load_file
 from taskanchor_train.cli import main
 from taskanchor_train.resume import STATE_FILE, ResumeError, read_state
 
-# The quick recipe at a few updates a phase: 4 pose-blanked, 4 posed, 12 of stage 2.
+# The quick recipe at a few updates a phase: 4 pose-blanked, 4 posed, 12 of stage 2; each phase
+# ends on its weights' average, which the state must carry too.
 _TINY = ["--recipe", "quick", "--stage1-steps", "8", "--pose-steps", "4", "--stage2-steps", "12"]
+_TINY += ["--ema-decay", "0.5"]
 _STAGE1_DONE = "stage1"  # the posed phase, stage 1's last
 
 

@@ -27,7 +27,7 @@ from pathlib import Path
 
 from taskanchor.policy import Variant
 from taskanchor.policy.checkpoint import CheckpointError
-from taskanchor_train.recipes import RECIPE_VERSION, RECIPES, Recipe, recipe
+from taskanchor_train.recipes import RECIPES, Recipe, recipe
 from taskanchor_train.resume import SAVE_EVERY, Interrupted, ResumeError, RunFinished
 
 PROG = "taskanchor-train"
@@ -45,6 +45,7 @@ OVERRIDES = (
     ("pose_steps", int, "...the last stage-1 updates, which always see the pose"),
     ("replan_stride", int, "control steps between two calls: the policy's executed actions"),
     ("counter_steps", int, "the milestone counter's updates (with --counter-from)"),
+    ("ema_decay", float, "the decay of the weights' average each stage ends on (0: none)"),
     ("precision", str, "the updates' arithmetic: fp32, or bf16 (matrix products in bfloat16)"),
 )
 
@@ -127,7 +128,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(json.dumps({**chosen.to_dict(), "overrides": overrides}, indent=2))
         return 0
     # The checkpoint records the full values itself (its config, variant and backbone).
-    record = {"recipe": chosen.name, "recipe_version": RECIPE_VERSION, "overrides": overrides}
+    record = {"recipe": chosen.name, "recipe_version": chosen.version, "overrides": overrides}
     if args.resume and args.out and args.out.resolve() != args.resume.resolve():
         parser.error(
             f"--resume {args.resume} continues that run: --out must be the same or left out"

@@ -49,6 +49,7 @@ class TrainConfig:
     counter_lr: float = 1e-3
     counter_weight_decay: float = 0.1
     precision: str = "fp32"  # "bf16": every update's matrix products under bfloat16 autocast
+    ema_decay: float = 0.0  # each stage ends on an exponential average of its weights; 0: off
     log_every: int = 50
     seed: int = 0
 
@@ -70,6 +71,7 @@ class TrainConfig:
         )
         _require(0.0 <= self.val_fraction < 0.5, "val_fraction must be in [0, 0.5)")
         _require(self.precision in PRECISIONS, f"precision must be one of {', '.join(PRECISIONS)}")
+        _require(0.0 <= self.ema_decay < 1.0, "ema_decay must be in [0, 1)")
         _require(self.counter_steps >= 0, "counter_steps must be >= 0")
         _require(self.counter_calls >= 2, "a counter window holds at least two calls")
         _require(min(self.counter_hidden, self.counter_batch) >= 1, "counter sizes must be >= 1")

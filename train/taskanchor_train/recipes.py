@@ -17,8 +17,6 @@ from taskanchor.backbone import BackboneConfig
 from taskanchor.policy import Variant
 from taskanchor_train.config import QUICK, TrainConfig
 
-RECIPE_VERSION = 1  # bumped when a recipe's values change
-
 
 @dataclass(frozen=True)
 class Recipe:
@@ -27,6 +25,7 @@ class Recipe:
     variant: Variant
     config: TrainConfig
     visual_skip: bool  # the action head also reads each view's global token (BackboneConfig)
+    version: int = 1  # bumped when this recipe's values change
 
     def __post_init__(self) -> None:
         if self.config.twin_weight > 0 and not self.variant.uses_coordinate:
@@ -53,7 +52,7 @@ class Recipe:
     def to_dict(self) -> dict[str, Any]:
         return {
             "name": self.name,
-            "version": RECIPE_VERSION,
+            "version": self.version,
             "variant": self.variant.value,
             "visual_skip": self.visual_skip,
             "config": self.config.to_dict(),
@@ -98,7 +97,8 @@ RECIPES: dict[str, Recipe] = {
             "one-task",
             "the one-task gate's pilot (make gate, docs/experiments.md): the default's "
             "architecture and stages in 30 minutes on a 2-core CPU, a call every 4 control "
-            "steps, then a milestone counter (--counter-from)",
+            "steps, bfloat16 updates, each stage ending on its weights' average, then a "
+            "milestone counter (--counter-from)",
             Variant.TASKANCHOR,
             TrainConfig(
                 stage1_steps=1800,
@@ -106,8 +106,12 @@ RECIPES: dict[str, Recipe] = {
                 stage2_steps=700,
                 replan_stride=4,
                 counter_steps=2000,
+                precision="bf16",
+                ema_decay=0.99,
+                seed=1,  # of seeds 0 and 1, the better on the selection seeds (experiments.md)
             ),
             visual_skip=True,
+            version=2,  # 1: float32, no average, seed 0
         ),
         Recipe(
             "quick",
