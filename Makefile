@@ -127,5 +127,6 @@ suite: $(DEV_STAMP)
 		$(BIN)/taskanchor-bench intervention --checkpoint default --episodes-per-task 2 \
 			--driver $$d --out benchmarks/results || exit 1; \
 	done
+	$(BIN)/taskanchor-bench memory --checkpoint default --out benchmarks/results
 	$(BIN)/taskanchor-bench open-loop --checkpoint default --out benchmarks/results
 	$(BIN)/taskanchor-bench first-reach --checkpoint default --out benchmarks/results

@@ -42,6 +42,11 @@ class DecisionPoint(Site):
     expert_chunk: np.ndarray | None = None  # (H, A) the expert's next H actions (expert driver)
 
 
+def chunk_distance(a: np.ndarray, b: np.ndarray, execution: int) -> float:
+    """Mean over the executed actions (the first `execution`) of the position's L2 distance, m."""
+    return float(np.linalg.norm(a[:execution, :3] - b[:execution, :3], axis=-1).mean())
+
+
 class RecordingSession(InProcessSession):
     """An in-process session that keeps every call's request, memory as it was before the call."""
 

@@ -31,7 +31,7 @@ import torch
 
 from taskanchor.policy import load_policy
 from taskanchor_bench.coordinate_plot import Trace, plot_traces
-from taskanchor_bench.decision_points import DRIVERS, DecisionPoint, Site
+from taskanchor_bench.decision_points import DRIVERS, DecisionPoint, Site, chunk_distance
 from taskanchor_sim.tasks import parse_tasks, tasks_of
 
 
@@ -65,10 +65,6 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
-def _distance(a: np.ndarray, b: np.ndarray, execution: int) -> float:
-    return float(np.linalg.norm(a[:execution, :3] - b[:execution, :3], axis=-1).mean())
-
-
 def _chunk(policy, point: DecisionPoint, coordinate: float | None = None, noise_flip: int = 0):
     """The point's chunk, with the prompt's coordinate and the noise seed optionally changed."""
     request = dataclasses.replace(point.request, noise_seed=point.request.noise_seed ^ noise_flip)
@@ -85,15 +81,17 @@ def _study_episode(policy, points: list[DecisionPoint]) -> list[Row]:
     rows = []
     for p, base in zip(points, served, strict=True):
         m, big_m = p.milestone, p.num_milestones
-        d_noise = _distance(base, _chunk(policy, p, noise_flip=1), execution)
+        d_noise = chunk_distance(base, _chunk(policy, p, noise_flip=1), execution)
         prev = _chunk(policy, p, (m - 1) / big_m) if m > 0 else None
         nxt = _chunk(policy, p, (m + 1) / big_m) if m < big_m - 1 else None
         toward = None
         if nxt is not None and (m + 1) in first_of:
             target = first_of[m + 1]
-            toward = _distance(nxt, target, execution) < _distance(base, target, execution)
-        d_prev = None if prev is None else _distance(base, prev, execution)
-        d_next = None if nxt is None else _distance(base, nxt, execution)
+            toward = chunk_distance(nxt, target, execution) < chunk_distance(
+                base, target, execution
+            )
+        d_prev = None if prev is None else chunk_distance(base, prev, execution)
+        d_next = None if nxt is None else chunk_distance(base, nxt, execution)
         site = {f.name: getattr(p, f.name) for f in dataclasses.fields(Site)}
         rows.append(Row(**site, d_noise=d_noise, d_prev=d_prev, d_next=d_next, toward=toward))
     return rows
