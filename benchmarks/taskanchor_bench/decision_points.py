@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from taskanchor.policy import Policy, PolicyInput, step_noise_seed
+from taskanchor.policy import Policy, PolicyInput, Variant, step_noise_seed
 from taskanchor_client.types import ActResult
 from taskanchor_sim.env import proprioception_for
 from taskanchor_sim.evaluation import run_episode
@@ -40,6 +40,13 @@ class Site:
 class DecisionPoint(Site):
     request: Any = None  # the PolicyInput of the call, memory as it was before it
     expert_chunk: np.ndarray | None = None  # (H, A) the expert's next H actions (expert driver)
+
+
+def policy_variant(policy: Policy) -> Variant:
+    """The variant of a checkpoint or of a policy set whose members share one."""
+    if policy.metadata.variant not in {v.value for v in Variant}:
+        raise SystemExit(f"the policy set mixes variants ({policy.metadata.variant}): study one")
+    return Variant(policy.metadata.variant)
 
 
 def chunk_distance(a: np.ndarray, b: np.ndarray, execution: int) -> float:

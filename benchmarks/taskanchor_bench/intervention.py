@@ -31,7 +31,13 @@ import torch
 
 from taskanchor.policy import load_policy
 from taskanchor_bench.coordinate_plot import Trace, plot_traces
-from taskanchor_bench.decision_points import DRIVERS, DecisionPoint, Site, chunk_distance
+from taskanchor_bench.decision_points import (
+    DRIVERS,
+    DecisionPoint,
+    Site,
+    chunk_distance,
+    policy_variant,
+)
 from taskanchor_sim.tasks import parse_tasks, tasks_of
 
 
@@ -172,8 +178,8 @@ def run(args: argparse.Namespace) -> int:
         torch.set_num_threads(args.threads)
     policy = load_policy(args.checkpoint)
     tasks = chosen or tasks_of(policy.metadata.instructions)
-    if not policy.variant.uses_coordinate:
-        raise SystemExit(f"the {policy.variant.value} variant has no coordinate in its prompt")
+    if not policy_variant(policy).uses_coordinate:
+        raise SystemExit(f"the {policy.metadata.variant} variant has no coordinate in its prompt")
     start = time.perf_counter()
     rows: list[Row] = []
     episodes = DRIVERS[args.driver](policy, tasks, args.episodes_per_task, args.seed_start)

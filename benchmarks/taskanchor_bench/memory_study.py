@@ -34,7 +34,13 @@ import numpy as np
 import torch
 
 from taskanchor.policy import Policy, load_policy
-from taskanchor_bench.decision_points import DecisionPoint, Site, chunk_distance, expert_driven
+from taskanchor_bench.decision_points import (
+    DecisionPoint,
+    Site,
+    chunk_distance,
+    expert_driven,
+    policy_variant,
+)
 from taskanchor_sim.tasks import parse_tasks, tasks_of
 
 
@@ -88,6 +94,7 @@ def _study_episode(
     execution = policy.metadata.execution_horizon
     donated = dict(zip(_calls_into_milestone(donor), donor, strict=True))
     fresh = policy.new_memory()
+    holds = policy_variant(policy).uses_coordinate
 
     def chunk(point: DecisionPoint, coordinate: float | None, memory: Any = None, flip: int = 0):
         request = dataclasses.replace(
@@ -101,7 +108,7 @@ def _study_episode(
     rows = []
     for p, key in zip(points, _calls_into_milestone(points), strict=True):
         served = chunk(p, None)
-        held = served.coordinate if policy.variant.uses_coordinate else None
+        held = served.coordinate if holds else None
         own = served.actions
         empty = chunk(p, held, fresh).actions
         expert = p.expert_chunk
@@ -171,8 +178,8 @@ def run(args: argparse.Namespace) -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
     policy = load_policy(args.checkpoint)
-    if not policy.variant.uses_adapter:
-        raise SystemExit(f"the {policy.variant.value} variant has no memory")
+    if not policy_variant(policy).uses_adapter:
+        raise SystemExit(f"the {policy.metadata.variant} variant has no memory")
     tasks = chosen or tasks_of(policy.metadata.instructions)
     start = time.perf_counter()
     rows: list[Row] = []

@@ -8,7 +8,8 @@ import pytest
 import torch
 
 from taskanchor.backbone import BackboneConfig
-from taskanchor.policy import Variant, build_policy, small_adapter_config
+from taskanchor.policy import Variant, build_policy, small_adapter_config, write_policy_set
+from taskanchor.policy.checkpoint import resolve_checkpoint
 from taskanchor_bench.cli import main
 from taskanchor_bench.decision_points import expert_driven
 from taskanchor_bench.memory_study import Row, _study_episode, sign_test, summarize
@@ -106,3 +107,10 @@ def test_the_command_writes_every_task_and_refuses_a_lone_episode(tmp_path):
     assert result["summary"]["decision_points"] == len(result["rows"])
     with pytest.raises(SystemExit, match="at least 2"):
         main([*argv, "--episodes-per-task", "1"])
+
+
+def test_a_policy_set_is_studied_by_its_members_variant(tmp_path):
+    shipped = resolve_checkpoint("lift-three-times")
+    write_policy_set(tmp_path / "set", {"lift": shipped})
+    argv = ["memory", "--checkpoint", str(tmp_path / "set"), "--task", "LiftThreeTimes"]
+    assert main([*argv, "--episodes-per-task", "2", "--out", str(tmp_path / "out")]) == 0
