@@ -254,12 +254,14 @@ def reference(reference_policy: Policy) -> Callable[..., list[PolicyOutput]]:
 
 
 class SlowPolicy:
-    """The default policy, each forward delayed: makes overlapping calls certain."""
+    """The default policy, each forward delayed (or held until `release` is set): makes
+    overlapping calls certain."""
 
-    def __init__(self, policy: Policy, delay_s: float) -> None:
+    def __init__(self, policy: Policy, delay_s: float, release: threading.Event | None) -> None:
         self.policy = policy
         self.metadata = policy.metadata
         self.delay_s = delay_s
+        self.release = release
         self.forwards = 0
 
     def new_memory(self) -> Any:
@@ -273,7 +275,10 @@ class SlowPolicy:
 
     def act_batch(self, inputs: Sequence[PolicyInput]) -> list[PolicyOutput]:
         self.forwards += 1
-        time.sleep(self.delay_s)
+        if self.release is None:
+            time.sleep(self.delay_s)
+        else:
+            self.release.wait(self.delay_s)
         return self.policy.act_batch(inputs)
 
     def warmup(self) -> None:
@@ -281,20 +286,23 @@ class SlowPolicy:
 
 
 class SlowLoader:
-    """Loads the default policy wrapped in `SlowPolicy`; keeps it for the test to inspect."""
+    """Loads the default policy wrapped in `SlowPolicy`; keeps it for the test to inspect.
+    With `release`, each forward waits for it (at most `delay_s`) instead of sleeping."""
 
-    def __init__(self, delay_s: float) -> None:
+    def __init__(self, delay_s: float, release: threading.Event | None = None) -> None:
         self.delay_s = delay_s
+        self.release = release
         self.policy: SlowPolicy | None = None
 
     def __call__(self) -> SlowPolicy:
-        self.policy = SlowPolicy(load_policy("default", device="cpu"), self.delay_s)
+        policy = load_policy("default", device="cpu")
+        self.policy = SlowPolicy(policy, self.delay_s, self.release)
         return self.policy
 
 
 @pytest.fixture
 def slow_loader() -> type[SlowLoader]:
-    """slow_loader(delay_s): a loader whose policy sleeps before each forward."""
+    """slow_loader(delay_s, release=None): a loader whose policy waits before each forward."""
     return SlowLoader
 
 

@@ -20,11 +20,12 @@ from taskanchor_client.proto import policy_pb2
 MSGPACK = {"content-type": "application/msgpack"}
 
 
-def _health(server, service=""):
+def _health(server, service="", timeout_s=None):
     channel = grpc.insecure_channel(server.grpc_target)
     try:
         stub = health_pb2_grpc.HealthStub(channel)
-        return stub.Check(health_pb2.HealthCheckRequest(service=service)).status
+        request = health_pb2.HealthCheckRequest(service=service)
+        return stub.Check(request, timeout=timeout_s).status
     finally:
         channel.close()
 
@@ -37,7 +38,8 @@ def _wait_until(condition, timeout_s=10.0):
 
 
 def test_healthz_answers_while_a_slow_forward_runs(start_server, slow_loader, random_observation):
-    loader = slow_loader(1.5)
+    release = threading.Event()  # the forward is held until the health checks have answered
+    loader = slow_loader(60.0, release)
     with start_server(loader=loader) as server:
         sid = server.create(server.client, seed=1)
         observation = random_observation(np.random.default_rng(0))
@@ -46,15 +48,15 @@ def test_healthz_answers_while_a_slow_forward_runs(start_server, slow_loader, ra
             target=lambda: result.update(r=server.act(server.http(), sid, 0, observation))
         )
         act.start()
-        _wait_until(lambda: loader.policy.forwards == 1)  # the forward is running now
-        started = time.perf_counter()
-        assert server.client.get("/healthz").json() == {"status": "ok"}
-        assert server.client.get("/readyz").status_code == 200
-        assert _health(server) == health_pb2.HealthCheckResponse.SERVING
-        answered_s = time.perf_counter() - started
-        assert act.is_alive(), "the forward should still be running"
-        act.join()
-    assert answered_s < 0.5
+        try:
+            _wait_until(lambda: loader.policy.forwards == 1)  # the forward is running now
+            assert server.client.get("/healthz", timeout=10).json() == {"status": "ok"}
+            assert server.client.get("/readyz", timeout=10).status_code == 200
+            assert _health(server, timeout_s=10) == health_pb2.HealthCheckResponse.SERVING
+            assert act.is_alive(), "the forward should still be running"
+        finally:
+            release.set()
+            act.join()
     assert result["r"].status_code == 200
 
 
